@@ -1,0 +1,482 @@
+"""Tests of the MuJoCo model (models/*.xml) and tiltquad.model.
+
+Oracles: the paper's nominal mass and inertia, MuJoCo's own mass matrix and qfrc_actuator, and the
+closed-form responses of the second-order servo and first-order rotor models.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import itertools
+from collections.abc import Iterator
+
+import mujoco
+import numpy as np
+import pytest
+
+from tiltquad.model import (
+    MODEL_DIR,
+    RotorGeometry,
+    load_model,
+    rotor_geometry,
+    thrust_vectors_from_angles,
+    vehicle_params,
+    wrench_map,
+)
+
+PAPER_MASS = 2.878  # kg, Table 2
+PAPER_INERTIA = np.array([0.04463, 0.04463, 0.08844])  # kg m^2, Table 1 (nominal)
+MASS_RTOL = 1e-9  # the model's numbers are chosen to give the paper's exactly
+WRENCH_RTOL = 1e-9
+
+VARIANTS = {
+    "vehicle": {},
+    "vehicle-massless": {"massless_tilt": True},
+    "scene": {"scene": True},
+    "scene-massless": {"scene": True, "massless_tilt": True},
+}
+
+
+@contextlib.contextmanager
+def mujoco_warnings() -> Iterator[list[str]]:
+    """Collect every message MuJoCo sends to mju_warning while the block runs."""
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+@pytest.fixture(scope="module", params=list(VARIANTS), ids=list(VARIANTS))
+def any_model(request: pytest.FixtureRequest) -> mujoco.MjModel:
+    return load_model(**VARIANTS[request.param])
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["default", "massless"])
+def vehicle(request: pytest.FixtureRequest) -> mujoco.MjModel:
+    return load_model(massless_tilt=request.param)
+
+
+@pytest.fixture(scope="module")
+def scene() -> mujoco.MjModel:
+    return load_model(scene=True)
+
+
+def hover_data(model: mujoco.MjModel) -> mujoco.MjData:
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("hover").id)
+    mujoco.mj_forward(model, data)
+    return data
+
+
+def random_unit_quaternion(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+# --------------------------------------------------------------------------------------------
+# Compiling and stepping (Menagerie's model test)
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_compiles_without_warnings(variant: str) -> None:
+    with mujoco_warnings() as messages:
+        model = load_model(**VARIANTS[variant])
+        mujoco.mj_forward(model, mujoco.MjData(model))
+    assert messages == []
+
+
+def test_steps_under_random_controls_without_warnings(any_model: mujoco.MjModel) -> None:
+    model = any_model
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(20240603)
+    low, high = model.actuator_ctrlrange.T
+    n_steps = round(2.0 / model.opt.timestep)
+    with mujoco_warnings() as messages:
+        for _ in range(n_steps):
+            data.ctrl[:] = rng.uniform(low, high)
+            mujoco.mj_step(model, data)
+    assert messages == []
+    assert [w.number for w in data.warning] == [0] * len(data.warning)
+    assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
+    assert data.time == pytest.approx(2.0)
+
+
+def test_hover_keyframe_is_an_equilibrium(any_model: mujoco.MjModel) -> None:
+    model = any_model
+    data = hover_data(model)
+    start = data.qpos.copy()
+    mujoco.mj_step(model, data, nstep=round(1.0 / model.opt.timestep))
+    assert np.abs(data.qacc).max() < 1e-6
+    assert np.abs(data.qvel).max() < 1e-9
+    assert np.abs(data.qpos - start).max() < 1e-9
+    np.testing.assert_allclose(data.act, data.ctrl[model.actuator_dyntype != 0], rtol=1e-12)
+
+
+def test_sensors_at_hover(vehicle: mujoco.MjModel) -> None:
+    model = vehicle
+    data = hover_data(model)
+    np.testing.assert_allclose(data.sensor("body_quat").data, [1, 0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(data.sensor("body_gyro").data, 0, atol=1e-12)
+    # An accelerometer in hover reads the specific force -g.
+    np.testing.assert_allclose(data.sensor("body_linacc").data, -model.opt.gravity, atol=1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# Mass properties
+
+
+def test_mass_and_inertia_are_the_papers(vehicle: mujoco.MjModel) -> None:
+    params = vehicle_params(vehicle)
+    assert params.mass == pytest.approx(PAPER_MASS, rel=MASS_RTOL)
+    np.testing.assert_allclose(params.inertia, PAPER_INERTIA, rtol=MASS_RTOL)
+    np.testing.assert_array_equal(params.gravity, vehicle.opt.gravity)
+
+
+def test_vehicle_params_agree_with_mujoco_mass_matrix(vehicle: mujoco.MjModel) -> None:
+    """The free joint's block of M is the composite rigid-body inertia about the body origin."""
+    model = vehicle
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    params = vehicle_params(model)
+    np.testing.assert_allclose(mass_matrix[:3, :3], params.mass * np.eye(3), rtol=1e-12)
+    # Zero coupling block: the centre of mass is at the body origin.
+    np.testing.assert_allclose(mass_matrix[:3, 3:6], 0, atol=1e-12)
+    np.testing.assert_allclose(
+        mass_matrix[3:6, 3:6], np.diag(params.inertia), rtol=1e-12, atol=1e-15
+    )
+
+
+def test_massless_tilt_moves_the_rotor_groups_mass_into_the_core() -> None:
+    default, massless = load_model(), load_model(massless_tilt=True)
+    core = default.body("tiltquad").id
+    tilt = [b for b in range(default.nbody) if default.body_rootid[b] == core and b != core]
+    assert np.all(default.body_mass[tilt] >= 0.03)
+    assert np.all(massless.body_mass[tilt] <= 1e-6)
+    assert np.all(massless.body_inertia[tilt] <= 1e-10)
+    assert massless.body_mass[core] == pytest.approx(PAPER_MASS, rel=1e-5)
+    # The core's principal axes stay the body axes, so the plant can write diag inertia to it.
+    np.testing.assert_array_equal(massless.body_iquat[core], [1, 0, 0, 0])
+    np.testing.assert_allclose(massless.body_inertia[core], PAPER_INERTIA, rtol=1e-4)
+
+
+@pytest.mark.parametrize("massless", [False, True])
+def test_centre_of_mass_stays_at_the_body_origin_for_any_tilt(massless: bool) -> None:
+    model = load_model(massless_tilt=massless)
+    geometry = rotor_geometry(model)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        data.qpos[3:7] = random_unit_quaternion(rng)
+        data.qpos[geometry.servo_qposadr] = rng.uniform(*geometry.servo_range.T)
+        data.qpos[geometry.push_qposadr] = rng.uniform(*geometry.push_range.T)
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        np.testing.assert_allclose(data.subtree_com[geometry.body_id], data.qpos[:3], atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Rotor geometry and the wrench map
+
+
+def test_rotor_geometry_layout() -> None:
+    geometry = rotor_geometry(load_model())
+    assert geometry.n_rotors == 4
+    # X layout, arms at +-45 and +-135 deg, all at one arm length in the plane of the COM.
+    angles = np.degrees(np.arctan2(geometry.position[:, 1], geometry.position[:, 0]))
+    np.testing.assert_allclose(angles, [45, 135, -135, -45], atol=1e-9)
+    arm_length = np.linalg.norm(geometry.position, axis=1)
+    np.testing.assert_allclose(arm_length, arm_length[0], rtol=1e-12)
+    np.testing.assert_allclose(geometry.position[:, 2], 0, atol=1e-12)
+    for p, rot in zip(geometry.position, geometry.arm_rotation, strict=True):
+        np.testing.assert_allclose(rot[:, 0], p / np.linalg.norm(p), atol=1e-12)  # servo = arm
+        np.testing.assert_allclose(rot[:, 2], [0, 0, 1], atol=1e-12)  # thrust at zero tilt
+    # Spin in diagonal pairs.
+    assert geometry.spin[0] == geometry.spin[2] == -geometry.spin[1] == -geometry.spin[3]
+    np.testing.assert_allclose(geometry.servo_range, [[-np.pi / 2, np.pi / 2]] * 4)
+    np.testing.assert_allclose(geometry.push_range, [[-np.pi / 2, np.pi / 2]] * 4)
+
+
+@pytest.mark.parametrize("massless", [False, True])
+def test_wrench_map_matches_mujoco_qfrc_actuator(massless: bool) -> None:
+    model = load_model(massless_tilt=massless)
+    geometry = rotor_geometry(model)
+    a = wrench_map(model)
+    data = mujoco.MjData(model)
+    act = model.actuator_actadr[geometry.thrust_actuator_id]
+    rng = np.random.default_rng(42)
+    for _ in range(64):
+        servo = rng.uniform(*geometry.servo_range.T)
+        push = rng.uniform(*geometry.push_range.T)
+        thrust = rng.uniform(0, geometry.thrust_max)
+        data.qpos[:3] = rng.normal(size=3)
+        data.qpos[3:7] = random_unit_quaternion(rng)
+        data.qpos[geometry.servo_qposadr] = servo
+        data.qpos[geometry.push_qposadr] = push
+        data.qvel[:] = 0
+        data.ctrl[:] = 0
+        data.act[act] = thrust  # actuator force = gain * act for the lagged rotors
+        mujoco.mj_forward(model, data)
+        np.testing.assert_allclose(data.actuator_force[geometry.thrust_actuator_id], thrust)
+
+        rot = data.xmat[geometry.body_id].reshape(3, 3)
+        # Free joint: linear dofs take the world-frame force, angular dofs the body-frame torque
+        # about the body origin (their velocities are world linear and body angular velocity).
+        qfrc = data.qfrc_actuator[:6]
+        mujoco_wrench = np.concatenate([rot.T @ qfrc[:3], qfrc[3:]])
+        f = thrust_vectors_from_angles(geometry, servo, push, thrust)
+        mapped = a @ f.ravel()
+        err = np.linalg.norm(mapped - mujoco_wrench) / np.linalg.norm(mujoco_wrench)
+        assert err < WRENCH_RTOL
+
+        # The forward kinematics also agree with the thrust sites' z axes.
+        for i, site in enumerate(geometry.thrust_site_id):
+            z_body = rot.T @ data.site_xmat[site].reshape(3, 3)[:, 2]
+            np.testing.assert_allclose(
+                geometry.arm_rotation[i] @ f[i], thrust[i] * z_body, atol=1e-12 * thrust[i]
+            )
+
+
+def test_angle_convention_round_trip() -> None:
+    """The allocator's inverse: alpha = atan2(-f_y, f_z), beta = atan2(f_x, hypot(f_y, f_z))."""
+    geometry = rotor_geometry(load_model())
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        servo = rng.uniform(-1.5, 1.5, 4)
+        push = rng.uniform(-1.5, 1.5, 4)
+        thrust = rng.uniform(0.1, 20, 4)
+        f = thrust_vectors_from_angles(geometry, servo, push, thrust)
+        np.testing.assert_allclose(np.linalg.norm(f, axis=1), thrust, rtol=1e-12)
+        np.testing.assert_allclose(np.arctan2(-f[:, 1], f[:, 2]), servo, atol=1e-12)
+        beta = np.arctan2(f[:, 0], np.hypot(f[:, 1], f[:, 2]))
+        np.testing.assert_allclose(beta, push, atol=1e-12)
+
+
+def untilted_rank(geometry: RotorGeometry) -> int:
+    """Rank of the fixed-rotor (zero tilt) allocation: the f_z columns of A."""
+    return int(np.linalg.matrix_rank(wrench_map(geometry)[:, 2::3]))
+
+
+def test_wrench_map_has_full_rank_and_independent_yaw() -> None:
+    geometry = rotor_geometry(load_model())
+    assert np.linalg.matrix_rank(wrench_map(geometry)) == 6
+    # Untilted, the vehicle is an ordinary quad: thrust, roll, pitch and yaw independent.
+    assert untilted_rank(geometry) == 4
+
+
+@pytest.mark.parametrize(
+    "spin",
+    [[1, 1, -1, -1], [1, -1, -1, 1], [1, 1, 1, 1]],
+    ids=["same-side-left-right", "same-side-front-back", "all-same"],
+)
+def test_rank_check_catches_wrong_spin_directions(spin: list[int]) -> None:
+    """The Skydio X2 bug: spins by side make the yaw row dependent; the rank test sees it."""
+    geometry = dataclasses.replace(rotor_geometry(load_model()), spin=np.array(spin, float))
+    assert untilted_rank(geometry) == 3
+
+
+def test_rotor_geometry_rejects_a_broken_gimbal() -> None:
+    spec = mujoco.MjSpec.from_file(str(MODEL_DIR / "tiltquad.xml"))
+    spec.site("thrust2").pos = [0.0, 0.0, 0.01]  # propeller off the hinge intersection
+    with pytest.raises(ValueError, match="misses site thrust2"):
+        rotor_geometry(spec.compile())
+
+
+def test_thrust_limit_allows_the_papers_manoeuvres() -> None:
+    """Hold position (or accelerate at 3 m/s^2) at any attitude up to 1 rad: the least-norm
+    allocation keeps every rotor inside its hemisphere with at least 40 % thrust to spare."""
+    model = load_model()
+    geometry = rotor_geometry(model)
+    params = vehicle_params(model)
+    pinv = np.linalg.pinv(wrench_map(geometry))
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        eta = rng.uniform(-1, 1, 3)
+        rot = np.zeros(9)
+        quat = np.zeros(4)
+        mujoco.mju_euler2Quat(quat, eta[::-1], "ZYX")
+        mujoco.mju_quat2Mat(rot, quat)
+        accel = rng.normal(size=3)
+        accel *= 3.0 / np.linalg.norm(accel)
+        force_world = params.mass * (accel - params.gravity)
+        f = (pinv @ np.concatenate([rot.reshape(3, 3).T @ force_world, np.zeros(3)])).reshape(4, 3)
+        assert np.all(f[:, 2] >= 0)
+        assert np.all(np.linalg.norm(f, axis=1) <= 0.6 * geometry.thrust_max)
+
+
+# --------------------------------------------------------------------------------------------
+# Actuator dynamics
+
+
+def servo_second_order(model: mujoco.MjModel, actuator: int) -> tuple[float, float]:
+    """Natural frequency (rad/s) and damping ratio of a position servo on the free-floating
+    vehicle at zero tilt: I_eff = 1 / (M^-1)_jj."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    dof = model.jnt_dofadr[model.actuator_trnid[actuator, 0]]
+    inertia = 1.0 / np.linalg.inv(mass_matrix)[dof, dof]
+    kp = model.actuator_gainprm[actuator, 0]
+    kv = -model.actuator_biasprm[actuator, 2]
+    omega = np.sqrt(kp / inertia)
+    return omega, kv / (2 * np.sqrt(kp * inertia))
+
+
+@pytest.mark.parametrize("massless", [False, True])
+@pytest.mark.parametrize("name", ["servo1", "push3"])
+def test_servo_step_response_is_the_documented_second_order(name: str, massless: bool) -> None:
+    model = load_model(massless_tilt=massless)
+    model.opt.gravity[:] = 0  # the servo alone: no thrust, no weight
+    actuator = model.actuator(name).id
+    omega, zeta = servo_second_order(model, actuator)
+    # ~20 Hz closed-loop, slightly underdamped (docs/model.md).
+    bandwidth = omega * np.sqrt(1 - 2 * zeta**2 + np.sqrt((1 - 2 * zeta**2) ** 2 + 1))
+    assert 15 <= bandwidth / (2 * np.pi) <= 25
+    assert 0.6 <= zeta <= 1.0
+
+    data = mujoco.MjData(model)
+    step = 0.01  # rad, inside the linear range (no torque saturation)
+    data.ctrl[actuator] = step
+    qpos = model.jnt_qposadr[model.actuator_trnid[actuator, 0]]
+    omega_d = omega * np.sqrt(1 - zeta**2)
+    worst = 0.0
+    for _ in range(150):
+        mujoco.mj_step(model, data)
+        t = data.time
+        expected = step * (
+            1
+            - np.exp(-zeta * omega * t)
+            * (np.cos(omega_d * t) + zeta / np.sqrt(1 - zeta**2) * np.sin(omega_d * t))
+        )
+        worst = max(worst, abs(data.qpos[qpos] - expected))
+    assert worst < 2e-3 * step
+
+
+def test_rotor_lag_is_first_order() -> None:
+    model = load_model()
+    model.opt.gravity[:] = 0
+    geometry = rotor_geometry(model)
+    tau = geometry.time_constant[0]
+    assert 0.02 <= tau <= 0.04
+    data = mujoco.MjData(model)
+    command = 10.0
+    data.ctrl[geometry.thrust_actuator_id[0]] = command
+    act = model.actuator_actadr[geometry.thrust_actuator_id[0]]
+    for _ in range(3):
+        mujoco.mj_step(model, data, nstep=round(tau / model.opt.timestep))
+        expected = command * (1 - np.exp(-data.time / tau))
+        assert data.act[act] == pytest.approx(expected, rel=1e-6)
+
+
+def test_thrust_is_clamped_to_its_range() -> None:
+    model = load_model()
+    geometry = rotor_geometry(model)
+    np.testing.assert_array_equal(model.actuator_ctrlrange[geometry.thrust_actuator_id, 0], 0)
+    assert np.all(geometry.thrust_max > 2 * PAPER_MASS * 9.81 / 4)
+    # Realistic 10-inch rotor: hover near 7000 rpm, top speed below 15000 rpm.
+    hover_speed = np.sqrt(PAPER_MASS * 9.81 / 4 / geometry.kf)
+    assert 5000 < hover_speed * 60 / (2 * np.pi) < 9000
+    assert np.all(geometry.omega_max * 60 / (2 * np.pi) < 15000)
+
+
+# --------------------------------------------------------------------------------------------
+# Contacts
+
+
+def test_vehicle_does_not_collide_with_itself(scene: mujoco.MjModel) -> None:
+    model = scene
+    geometry = rotor_geometry(model)
+    body_of = model.body_rootid[model.geom_bodyid]
+    vehicle = np.flatnonzero(body_of == geometry.body_id)
+    floor = model.geom("floor").id
+    colliding = {
+        model.geom(g).name
+        for g in vehicle
+        if (model.geom_contype[g] & model.geom_conaffinity[floor])
+        or (model.geom_contype[floor] & model.geom_conaffinity[g])
+    }
+    assert colliding == {"core"} | {f"{part}{i}" for part in ("leg", "prop") for i in range(1, 5)}
+    for g in vehicle:
+        for h in vehicle:
+            assert not model.geom_contype[g] & model.geom_conaffinity[h]
+    # And in every gimbal position, nothing touches (the vehicle is in the air).
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(5)
+    extremes = np.array([-np.pi / 2, np.pi / 2])
+    for k in range(40):
+        sample = rng.choice(extremes, size=(2, 4)) if k % 2 else rng.uniform(-1.6, 1.6, (2, 4))
+        data.qpos[geometry.servo_qposadr], data.qpos[geometry.push_qposadr] = sample
+        mujoco.mj_forward(model, data)
+        assert data.ncon == 0
+
+
+def test_vehicle_lands_on_its_legs(scene: mujoco.MjModel) -> None:
+    model = scene
+    geometry = rotor_geometry(model)
+    floor = model.geom("floor").id
+    floor_z = model.geom_pos[floor, 2]
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    legs = [model.geom(f"leg{i}").id for i in range(1, 5)]
+    # Lowest point of each leg capsule relative to the centre of mass: the lower end of its
+    # segment (half-length size[1] along its local z) minus its radius.
+    lowest_leg = min(
+        data.geom_xpos[g, 2]
+        - model.geom_size[g, 1] * abs(data.geom_xmat[g, 8])
+        - model.geom_size[g, 0]
+        for g in legs
+    )
+    assert lowest_leg == pytest.approx(-0.15)
+    data.qpos[2] = floor_z - lowest_leg - 1e-3  # legs 1 mm into the floor
+    tilts = (-np.pi / 2, 0.0, np.pi / 2)  # propellers at their lowest, and level
+    for servo, push in itertools.product(tilts, tilts):
+        data.qpos[geometry.servo_qposadr] = servo
+        data.qpos[geometry.push_qposadr] = push
+        mujoco.mj_forward(model, data)
+        assert data.ncon >= 4
+        touching = {model.geom(g).name for c in data.contact[: data.ncon] for g in c.geom}
+        assert touching == {"floor", "leg1", "leg2", "leg3", "leg4"}
+
+
+def test_dropped_vehicle_comes_to_rest_on_its_legs(scene: mujoco.MjModel) -> None:
+    model = scene
+    data = mujoco.MjData(model)  # rotors off, untilted, 1.5 m above the floor
+    with mujoco_warnings() as messages:
+        mujoco.mj_step(model, data, nstep=round(3.0 / model.opt.timestep))
+    assert messages == []
+    floor_z = model.geom_pos[model.geom("floor").id, 2]
+    assert data.qpos[2] - floor_z == pytest.approx(0.15, abs=1e-3)
+    np.testing.assert_allclose(data.qpos[3:7], [1, 0, 0, 0], atol=1e-9)
+    assert np.abs(data.qvel).max() < 1e-4
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+
+def test_load_model_errors(tmp_path) -> None:
+    missing = tmp_path / "nope.xml"
+    with pytest.raises(FileNotFoundError, match="nope.xml"):
+        load_model(missing)
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(ValueError, match="broken.xml"):
+        load_model(broken)
+    other = tmp_path / "other.xml"
+    other.write_text("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    with pytest.raises(ValueError, match="other.xml"):
+        load_model(other)
+    with pytest.raises(ValueError, match="either"):
+        load_model(MODEL_DIR / "tiltquad.xml", scene=True)
+
+
+def test_load_model_from_explicit_path_equals_default() -> None:
+    a, b = load_model(MODEL_DIR / "tiltquad.xml"), load_model()
+    assert a.nq == b.nq and a.nu == b.nu
+    np.testing.assert_array_equal(a.body_inertia, b.body_inertia)

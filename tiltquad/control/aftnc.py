@@ -1,0 +1,155 @@
+"""The adaptive finite-time neural controller (AFTNC) of Sect. 3.3 and 3.4.
+
+Rotational subsystem: virtual control (19), integral (20), the NN decomposition (23)-(25), the
+filters (27), the estimation-error-based scheme (28)-(29) and the control and adaptive law (30).
+Translational subsystem: (42)-(48) likewise.
+
+Filter starts (Open point 6): the filtered S11 derivative is formed as (S11 - S11f)/l1 with
+S11f(0) = S11(z(0)), and the filtered e2 derivative as (e2 - e2f)/l2 with e2f(0) = e2(0), so
+both equal the zero-started filters of S11_dot and e2_dot that the derivation assumes, instead
+of a spurious 1/l-sized start. All other filters start at 0 as in the paper.
+
+The controllers output body-frame quantities (tau_b, u) and take no MuJoCo objects: they drive
+the paper plant and the MuJoCo plant unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import frames
+from ..estimation import EstimationErrorScheme, Excitation, FirstOrderFilter
+from ..state import VehicleParams
+from ..trajectories import RefSample
+from .base import _Subsystem, gravity_term, torque_from_generalised
+from .common import SubsystemOutput, rotational_networks, translational_network
+from .gains import RotationalGains, TranslationalGains
+
+#: Regularisation of P^T L / |L| (Open point 5), in the units of |L|.
+L_EPS = 1e-9
+
+
+class RotationalAFTNC(_Subsystem):
+    """AFTNC for the attitude, eqs. (19)-(30).
+
+    Args:
+        gains: Table 1 by default.
+        dt: control period, s.
+        seed: seeds the RBF centres.
+        fast: low-rank P1 (True) or the dense oracle (False).
+    """
+
+    def __init__(
+        self, gains: RotationalGains | None = None, dt: float = 1e-3, *, seed: int = 0,
+        fast: bool = True,
+    ) -> None:
+        gains = gains if gains is not None else RotationalGains()
+        self.nets = rotational_networks(gains.nodes, seed)
+        self.fast = fast
+        super().__init__(gains, dt)
+
+    def reset(self) -> None:
+        super().reset()
+        m = self.gains.nodes
+        # W_hat_1 = [W_c1, W_c2, W_c3] (3 m1 x 3) lives in the scheme, rows [W11; W12; W13].
+        self.scheme = EstimationErrorScheme(3 * m, self.gains.delta, self.dt, fast=self.fast)
+        self._s13 = slice(2 * m, 3 * m)
+        self._prev: tuple | None = None  # (S11, S12, S13, tau, tau_b) of the last step
+
+    def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
+        """One control step from the measured eta, eta_dot (rad, rad/s) and eta_d; returns
+        the body torque tau_b and the step's signals."""
+        g, m, ell = self.gains, self.gains.nodes, self.gains.ell
+        z1, z2, alpha, alpha_dot = self._errors(eta, eta_dot, ref)
+        ang = eta[:2]
+        s11 = self.nets[0](np.concatenate([ang, z2]))
+        s12 = self.nets[1](np.concatenate([ang, eta_dot, z2]))
+        s13 = self.nets[2](np.concatenate([ang, eta_dot, alpha, alpha_dot]))
+        r1 = frames.r1(eta)
+        if self._prev is None:
+            self._f11 = FirstOrderFilter(ell, self.dt, s11)  # Open point 6
+            self._f12 = FirstOrderFilter(ell, self.dt, np.zeros(m))
+            self._f13 = FirstOrderFilter(ell, self.dt, np.zeros(m))
+            self._ftau = FirstOrderFilter(ell, self.dt, np.zeros(3))
+        else:
+            p11, p12, p13, tau_prev, tau_b_prev = self._prev
+            self._f11.step(p11, s11)
+            self._f12.step(p12, s12)
+            self._f13.step(p13, s13)
+            # tau_b is held over the step; the generalised tau = R1^T tau_b moves with eta.
+            self._ftau.step(tau_prev, r1.T @ tau_b_prev)
+        s1f = np.concatenate([(s11 - self._f11.x) / ell, self._f12.x, -self._f13.x])
+        self.scheme.update(s1f, self._ftau.x)
+        # Adaptive law (30): dW_ci = Gamma (S1bar z2i - c P^T L_i / |L_i|), S1bar = [0; 0; S13];
+        # the estimate W_hat^T S1bar of F13 uses the weights before the step.
+        f13_hat = self.scheme.estimate_then_adapt(
+            s13, z2, self.dt * g.gamma, g.c, L_EPS, self._s13
+        )
+        tau = self._finite_time_terms(z2) - z1 - self.chi - f13_hat
+        tau_b = torque_from_generalised(eta, tau)
+        self._prev = (s11, s12, s13, tau, tau_b)
+        return SubsystemOutput(tau_b, tau, f13_hat, z1, z2, alpha, alpha_dot)
+
+    def excitation(self) -> Excitation:
+        """The Remark 1 check on P1."""
+        return self.scheme.excitation()
+
+
+class TranslationalAFTNC(_Subsystem):
+    """AFTNC for the position, eqs. (42)-(48).
+
+    Args:
+        params: nominal mass and gravity (H2 = m_v R_E2B, F_g of (48)).
+        gains: Table 2 by default.
+        dt: control period, s.
+        seed: seeds the RBF centres.
+        fast: low-rank P2 (True) or the dense oracle (False).
+    """
+
+    def __init__(
+        self, params: VehicleParams, gains: TranslationalGains | None = None, dt: float = 1e-3,
+        *, seed: int = 0, fast: bool = True,
+    ) -> None:
+        gains = gains if gains is not None else TranslationalGains()
+        self.params = params
+        self.net = translational_network(gains.nodes, seed)
+        self.fast = fast
+        self._g = gravity_term(params)
+        super().__init__(gains, dt)
+
+    def reset(self) -> None:
+        super().reset()
+        m = self.gains.nodes
+        self.scheme = EstimationErrorScheme(m, self.gains.delta, self.dt, fast=self.fast)
+        self._prev: tuple | None = None  # (S2, e2, f2 at the step start, u) of the last step
+
+    def update(
+        self, xi: np.ndarray, xi_dot: np.ndarray, eta: np.ndarray, ref: RefSample
+    ) -> SubsystemOutput:
+        """One control step from the measured xi, xi_dot (m, m/s), eta (rad) and xi_d;
+        returns the body force u and the step's signals."""
+        g, ell, mass = self.gains, self.gains.ell, self.params.mass
+        e1, e2, alpha, alpha_dot = self._errors(xi, xi_dot, ref)
+        s2 = self.net(np.concatenate([np.abs(xi_dot) * xi_dot, alpha_dot]))
+        r_e2b = frames.rot_e2b(eta)
+        if self._prev is None:
+            self._fs = FirstOrderFilter(ell, self.dt, np.zeros(g.nodes))
+            self._fe = FirstOrderFilter(ell, self.dt, e2)  # Open point 6
+            self._ff = FirstOrderFilter(ell, self.dt, np.zeros(3))
+        else:
+            s2_prev, e2_prev, f2_start, u_prev = self._prev
+            self._fs.step(s2_prev, s2)
+            self._fe.step(e2_prev, e2)
+            # f2 = (R_E2B^T u + F_g)/m_v with u held: its end value uses the new attitude.
+            self._ff.step(f2_start, r_e2b.T @ u_prev / mass + self._g)
+        target = (e2 - self._fe.x) / ell - self._ff.x
+        self.scheme.update(self._fs.x, target)
+        f2_hat = self.scheme.estimate_then_adapt(s2, e2, self.dt * g.gamma, g.c, L_EPS)
+        v = self._finite_time_terms(e2) - e1 - self.chi - self._g - f2_hat
+        u = mass * (r_e2b @ v)
+        self._prev = (s2, e2, v + self._g, u)
+        return SubsystemOutput(u, u, f2_hat, e1, e2, alpha, alpha_dot)
+
+    def excitation(self) -> Excitation:
+        """The Remark 1 check on P2."""
+        return self.scheme.excitation()

@@ -1,0 +1,332 @@
+"""The estimation-error-based adaptive scheme of Sect. 3.2, used by both subsystems.
+
+Equations: the stable filters (12), (27), (45); the auxiliary matrix and vectors (13)-(14),
+(28), (46); the leakage term L = P W_hat - Q of (15), (28), (46); the online excitation check
+of Remark 1 (lambda_min(P) and the excited rank).
+
+Discretisation (control period dt, held over each step):
+
+* Filters l x_dot = -x + u are advanced exactly for an input that is linear between samples
+  (first-order hold). With l = 10 dt a zero-order hold would make the filtered derivative
+  (S - S_f)/l wrong by about dt/l = 10 %; the first-order hold is exact to O(dt^2).
+* The regularisation of P^T L / |L| (Open point 5): L(0) = 0 makes it 0/0 on the first step;
+  it is computed as P^T L_i / (|L_i| + eps), which is 0 there and differs from the paper's
+  by a relative eps/|L_i| elsewhere (eps = 1e-9 in the controllers).
+* P and Q are advanced exactly for S_f held over the step:
+  P_{k+1} = a P_k + w s s^T, Q_{k+1} = a Q_k + w s y^T, a = exp(-delta dt), w = (1 - a)/delta.
+
+The adaptive law that uses L, dW_i/dt = Gamma (S_bar e_i - c P^T L_i / |L_i|) of (30) and
+(48), is part of the scheme too, so that a scheme can keep the weights in whatever form makes
+it fast.
+
+The hot spot (DESIGN.md): P is h x h with h = 1536 for the rotational subsystem. With
+delta = 100 the weight of a step j old is a^j, so P is numerically of low rank (about 7 with
+the paper's parameters). `LowRankScheme` keeps P = U^T M U with orthonormal rows U (r x h,
+r <= 20) and a small symmetric core M (r x r): a new S_f adds at most one row (Gram-Schmidt,
+twice), and when r reaches its cap the core is diagonalised and the directions whose
+eigenvalue is below 1e-15 of the largest are dropped (an error below round-off). Because the
+P^T L term of the adaptive law lies in the row space of U, the weights are kept as
+W_hat = W + U^T Omega, with the products G = U W and H = U Q carried along: a step then
+costs a few passes over U and one product for L, instead of four h x h products.
+`DenseScheme` is the textbook form (P as an h x h array), the test oracle; both have one
+interface and agree to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class FirstOrderFilter:
+    """The filter l x_dot = -x + u of eqs. (12), (27), (45), advanced exactly over a step of
+    ``dt`` (s) for an input linear between its samples (first-order hold).
+
+    Args:
+        ell: time constant l > 0, s.
+        dt: step, s.
+        x0: initial state, any shape (the paper starts every filter at 0; see Open point 6
+            for the two that start elsewhere).
+    """
+
+    def __init__(self, ell: float, dt: float, x0: np.ndarray) -> None:
+        if ell <= 0 or dt <= 0:
+            raise ValueError(f"filter needs ell > 0 and dt > 0, got ell={ell}, dt={dt}")
+        a = math.exp(-dt / ell)
+        self._a = a
+        self._b1 = 1.0 - ell * (1.0 - a) / dt  # weight of the input at the end of the step
+        self._b0 = (1.0 - a) - self._b1  # weight of the input at the start
+        self.x = np.array(x0, dtype=float)
+
+    def step(self, u_start: np.ndarray, u_end: np.ndarray) -> np.ndarray:
+        """Advance one step with the input going linearly from u_start to u_end; returns x."""
+        self.x = self._a * self.x + self._b0 * u_start + self._b1 * u_end
+        return self.x
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """The online persistent-excitation check of Remark 1 for one P matrix.
+
+    Attributes:
+        lambda_max: largest eigenvalue of P.
+        lambda_min: smallest eigenvalue of P (0.0 when P is numerically rank deficient, i.e.
+            below ``rtol * lambda_max``).
+        rank: excited rank, the number of eigenvalues above ``rtol * lambda_max``.
+        size: the dimension h of P.
+    """
+
+    lambda_max: float
+    lambda_min: float
+    rank: int
+    size: int
+
+
+#: Default cap on the rank of `LowRankPSD` before it truncates.
+MAX_RANK = 20
+
+#: Relative eigenvalue threshold that defines the excited rank reported by `Excitation`.
+RANK_RTOL = 1e-12
+
+
+def _excitation(eigenvalues: np.ndarray, size: int) -> Excitation:
+    lmax = float(eigenvalues.max(initial=0.0))
+    if lmax <= 0.0:
+        return Excitation(0.0, 0.0, 0, size)
+    rank = int(np.count_nonzero(eigenvalues > RANK_RTOL * lmax))
+    lmin = float(eigenvalues.min()) if rank == size else 0.0
+    return Excitation(lmax, lmin, rank, size)
+
+
+def _block(block: slice | None, size: int) -> slice:
+    return slice(0, size) if block is None else block
+
+
+class DenseScheme:
+    """The estimation-error-based scheme with P stored as a dense h x h array (test oracle;
+    about 3 ms a step for h = 1536). See `EstimationErrorScheme` for the interface.
+
+    W_hat, Q and L are stored transposed, (3, h), so that each column is contiguous.
+    """
+
+    def __init__(self, size: int, delta: float, dt: float) -> None:
+        self.size = size
+        self._a, self._w = _decay(delta, dt)
+        self.p = np.zeros((size, size))
+        self._q = np.zeros((3, size))
+        self._wt = np.zeros((3, size))
+        self._leak = np.zeros((3, size))
+
+    def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)."""
+        self.p *= self._a
+        self.p += (self._w * s_f)[:, None] * s_f
+        self._q *= self._a
+        self._q += (self._w * y)[:, None] * s_f
+        self._leak = self._wt @ self.p - self._q
+        return self._leak.T
+
+    def estimate_then_adapt(
+        self, s_bar: np.ndarray, e: np.ndarray, gain: float, c: float, eps: float,
+        block: slice | None = None,
+    ) -> np.ndarray:
+        """Return W_hat[block]^T s_bar, then take one Euler step of the adaptive law."""
+        b = _block(block, self.size)
+        estimate = self._wt[:, b] @ s_bar
+        leak = self._leak
+        self._wt -= (gain * c) * (leak @ self.p) / (_row_norms(leak) + eps)[:, None]
+        self._wt[:, b] += (gain * e)[:, None] * s_bar
+        return estimate
+
+    @property
+    def leak(self) -> np.ndarray:
+        """L of the last update, shape (h, 3)."""
+        return self._leak.T
+
+    @property
+    def weights(self) -> np.ndarray:
+        """W_hat, shape (h, 3)."""
+        return self._wt.T.copy()
+
+    def weight_norm(self) -> float:
+        """Frobenius norm of W_hat."""
+        return float(np.linalg.norm(self._wt))
+
+    def dense_p(self) -> np.ndarray:
+        """P as an (h, h) array."""
+        return self.p.copy()
+
+    def excitation(self) -> Excitation:
+        """lambda_min, lambda_max and excited rank of P (a full eigendecomposition)."""
+        return _excitation(np.linalg.eigvalsh(self.p), self.size)
+
+
+class LowRankScheme:
+    """The estimation-error-based scheme with P = U^T M U of rank r <= ``max_rank`` and the
+    weights W_hat = W + U^T Omega (see the module docstring). Same interface as
+    `DenseScheme`; exact to round-off. W, Q, L are stored transposed, (3, h); the small
+    coordinates Omega, G = U W, H = U Q, U L likewise as (3, r)."""
+
+    def __init__(
+        self, size: int, delta: float, dt: float, *, max_rank: int = MAX_RANK,
+        rtol: float = 1e-15,
+    ) -> None:
+        if not 2 <= max_rank <= size:
+            raise ValueError(f"max_rank must be in [2, {size}], got {max_rank}")
+        self.size = size
+        self.max_rank = max_rank
+        self.rtol = rtol
+        self._a, self._w = _decay(delta, dt)
+        self._u = np.zeros((max_rank, size))
+        self._m = np.zeros((max_rank, max_rank))
+        self._omega = np.zeros((3, max_rank))
+        self._g = np.zeros((3, max_rank))  # (U W)^T
+        self._h = np.zeros((3, max_rank))  # (U Q)^T
+        self._ell = np.zeros((3, max_rank))  # (U L)^T
+        self.rank = 0
+        self._q = np.zeros((3, size))
+        self._wt = np.zeros((3, size))
+        self._leak = np.zeros((3, size))
+
+    def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)."""
+        if self.rank == self.max_rank:
+            self._truncate()
+        r, a, w = self.rank, self._a, self._w
+        m, u = self._m, self._u[:r]
+        m[:r, :r] *= a
+        wy = w * y
+        self._q *= a
+        self._q += wy[:, None] * s_f
+        self._h[:, :r] *= a
+        norm_s = float(np.sqrt(s_f @ s_f))
+        if norm_s > 0.0:
+            c = u @ s_f
+            v = s_f - c @ u
+            c2 = u @ v  # second Gram-Schmidt pass keeps U orthonormal to round-off
+            v -= c2 @ u
+            c += c2
+            self._h[:, :r] += wy[:, None] * c
+            wc = w * c
+            m[:r, :r] += wc[:, None] * c
+            rho = float(np.sqrt(v @ v))
+            if rho > 1e-12 * norm_s:
+                q = v / rho
+                self._u[r] = q
+                m[:r, r] = m[r, :r] = rho * wc
+                m[r, r] = w * rho * rho
+                self._g[:, r] = self._wt @ q
+                self._h[:, r] = self._q @ q
+                self._omega[:, r] = 0.0
+                self.rank = r = r + 1
+        # U L = M U W_hat - U Q with U W_hat = G + Omega; L itself needs one pass.
+        pw = (self._g[:, :r] + self._omega[:, :r]) @ m[:r, :r]
+        self._ell[:, :r] = pw - self._h[:, :r]
+        self._leak = pw @ self._u[:r] - self._q
+        return self._leak.T
+
+    def _truncate(self) -> None:
+        r = self.rank
+        u = self._u[:r]
+        self._wt += self._omega[:, :r] @ u  # flush Omega into W before U changes
+        self._omega[:] = 0.0
+        lam, vec = np.linalg.eigh(self._m[:r, :r])
+        keep = lam > self.rtol * max(lam[-1], 0.0)
+        if np.all(keep):  # no room: drop the weakest direction (not exact; rank > max_rank)
+            keep[0] = False
+        lam = lam[keep]
+        k = lam.size
+        self._u[:k] = np.ascontiguousarray(vec[:, keep].T) @ u
+        self._u[k:] = 0.0
+        self._m[:] = 0.0
+        self._m[:k, :k] = np.diag(lam)
+        self._g[:, :k] = self._wt @ self._u[:k].T
+        self._h[:, :k] = self._q @ self._u[:k].T
+        self.rank = k
+
+    def estimate_then_adapt(
+        self, s_bar: np.ndarray, e: np.ndarray, gain: float, c: float, eps: float,
+        block: slice | None = None,
+    ) -> np.ndarray:
+        """Return W_hat[block]^T s_bar, then take one Euler step of the adaptive law."""
+        r = self.rank
+        b = _block(block, self.size)
+        us = self._u[:r, b] @ s_bar
+        estimate = self._wt[:, b] @ s_bar + self._omega[:, :r] @ us
+        # P^T L = U^T M (U L): its coordinates in the rows of U go into Omega.
+        scale = (gain * c) / (_row_norms(self._leak) + eps)
+        self._omega[:, :r] -= scale[:, None] * (self._ell[:, :r] @ self._m[:r, :r])
+        ge = gain * e
+        self._wt[:, b] += ge[:, None] * s_bar
+        self._g[:, :r] += ge[:, None] * us
+        return estimate
+
+    @property
+    def leak(self) -> np.ndarray:
+        """L of the last update, shape (h, 3)."""
+        return self._leak.T
+
+    @property
+    def weights(self) -> np.ndarray:
+        """W_hat, shape (h, 3)."""
+        r = self.rank
+        return (self._wt + self._omega[:, :r] @ self._u[:r]).T
+
+    def weight_norm(self) -> float:
+        """Frobenius norm of W_hat, from |W|^2 + 2 <G, Omega> + |Omega|^2 (U orthonormal)."""
+        r = self.rank
+        om = self._omega[:, :r]
+        wt = self._wt.ravel()
+        sq = float(wt @ wt + 2.0 * np.sum(self._g[:, :r] * om) + np.sum(om * om))
+        return math.sqrt(max(sq, 0.0))
+
+    def dense_p(self) -> np.ndarray:
+        """P as an (h, h) array (for tests)."""
+        r = self.rank
+        u = self._u[:r]
+        return u.T @ self._m[:r, :r] @ u
+
+    def excitation(self) -> Excitation:
+        """lambda_min, lambda_max and excited rank of P from the r x r core (microseconds)."""
+        lam = np.linalg.eigvalsh(self._m[: self.rank, : self.rank])
+        if self.rank < self.size:
+            lam = np.concatenate([lam, [0.0]])
+        return _excitation(lam, self.size)
+
+
+def _row_norms(x: np.ndarray) -> np.ndarray:
+    """Euclidean norms of the rows of a (3, h) array: |L_i| for i = 1, 2, 3."""
+    return np.sqrt(np.array([x[0] @ x[0], x[1] @ x[1], x[2] @ x[2]]))
+
+
+def _decay(delta: float, dt: float) -> tuple[float, float]:
+    """(a, w) of P_{k+1} = a P_k + w s s^T: a = exp(-delta dt), w = (1 - a) / delta."""
+    if not delta > 0 or not dt > 0:
+        raise ValueError(f"need delta > 0 and dt > 0, got delta={delta}, dt={dt}")
+    a = math.exp(-delta * dt)
+    return a, (1.0 - a) / delta
+
+
+#: Below this size the dense P is as fast as the low-rank one (h = 125 for S2).
+DENSE_BELOW = 256
+
+
+def EstimationErrorScheme(  # noqa: N802 - a factory that reads as the paper's name
+    size: int, delta: float, dt: float, *, fast: bool = True
+) -> DenseScheme | LowRankScheme:
+    """The scheme of eqs. (13)-(15) for regressors of dimension ``size``: `LowRankScheme`
+    when ``fast`` and size >= 256, else `DenseScheme`.
+
+    Interface: ``update(s_f, y) -> L`` advances P_dot = -delta P + s_f s_f^T and
+    Q_dot_i = -delta Q_i + s_f y_i (P(0) = Q(0) = 0) and returns L = P W_hat - Q (h, 3);
+    ``estimate_then_adapt(s_bar, e, gain, c, eps, block)`` returns W_hat[block]^T s_bar and
+    then steps W_hat_i += gain (S_bar e_i - c P^T L_i / (|L_i| + eps)) with S_bar zero outside
+    ``block`` (gain = Gamma dt); ``weights``, ``weight_norm()``, ``excitation()``.
+    """
+    if size < 1:
+        raise ValueError(f"regressor size must be positive, got {size}")
+    if fast and size >= DENSE_BELOW:
+        return LowRankScheme(size, delta, dt)
+    return DenseScheme(size, delta, dt)

@@ -1,0 +1,482 @@
+"""The MuJoCo model of the tilting quadcopter: loading, rigid-body numbers and rotor geometry.
+
+Every physical constant lives once, in ``models/tiltquad.xml``; this module reads them from the
+compiled ``mujoco.MjModel``. It implements the vehicle of the paper's Sect. 2 / Fig. 1
+(EQUATIONS.md §7) and the constant wrench map of DESIGN.md "Allocation":
+
+    w = [u; tau_b] = A f,   A = [A_1 ... A_n] (6 x 3n),
+    A_i = [R_i ; (S(p_i) + sigma_i kappa I) R_i]
+
+with f_i the thrust vector of rotor i in its arm frame, R_i the arm frame in the core body frame,
+p_i the propeller centre (the pivot where both gimbal hinges meet) in the core body frame,
+S(.) the cross-product matrix, kappa = k_m / k_f and sigma_i = +-1 the spin sign. u is the body
+force and tau_b the body torque about the core body origin, which is the vehicle's centre of mass.
+
+Arm frame convention (checked by :func:`rotor_geometry` against the compiled joints and sites):
+x is the servo hinge axis (along the arm, outwards), y the push hinge axis (horizontal, y = z x x)
+and z the thrust direction at zero tilt (body z). Both angles are right-handed about their axes,
+so servo alpha and push beta give
+
+    f = T [sin(beta), -sin(alpha) cos(beta), cos(alpha) cos(beta)],
+    alpha = atan2(-f_y, f_z),   beta = atan2(f_x, sqrt(f_y^2 + f_z^2)).
+
+Sign sigma_i = +1 means the propeller spins clockwise seen from above its thrust axis, so its
+reaction torque kappa T points along the thrust.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from tiltquad.state import VehicleParams
+
+MODEL_DIR: Path = Path(__file__).resolve().parent.parent / "models"
+"""Directory of the MJCF files (``tiltquad.xml``: vehicle only, ``scene.xml``: with floor)."""
+
+CORE_BODY = "tiltquad"
+"""Name of the core body (the one with the free joint ``root``)."""
+
+# Mass and principal inertia left on each tilt body with massless_tilt=True: small enough to be
+# negligible, large enough to keep MuJoCo's inertia checks and the mass matrix well defined.
+_TINY_MASS = 1e-6  # kg
+_TINY_INERTIA = 1e-10  # kg m^2
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+
+def load_model(
+    path: str | os.PathLike[str] | None = None,
+    *,
+    massless_tilt: bool = False,
+    scene: bool = False,
+) -> mujoco.MjModel:
+    """Compile the tiltquad MJCF.
+
+    Args:
+        path: an MJCF file that contains the vehicle (body ``tiltquad``). Default:
+            ``MODEL_DIR / "tiltquad.xml"``, or ``MODEL_DIR / "scene.xml"`` with ``scene=True``.
+        massless_tilt: if True, every body below the core (servo and push bodies) keeps only a
+            negligible mass (1e-6 kg) and inertia (1e-10 kg m^2); the core takes their mass and
+            inertia so that the total mass, centre of mass and zero-tilt inertia are unchanged,
+            and each gimbal hinge's armature takes the removed inertia about its axis so that the
+            servo response is unchanged at zero tilt. Used to cross-check against the paper's
+            rigid-body model, in which tilting moves no mass.
+        scene: load ``scene.xml`` (floor, light, sky) instead of the vehicle alone. Only with
+            ``path=None``.
+
+    Returns:
+        The compiled model.
+
+    Raises:
+        FileNotFoundError: ``path`` does not name a file.
+        ValueError: both ``path`` and ``scene`` given, the file does not parse or compile, or it
+            has no body ``tiltquad``. The message names the file.
+    """
+    if path is None:
+        path = MODEL_DIR / ("scene.xml" if scene else "tiltquad.xml")
+    elif scene:
+        raise ValueError(f"give either a path ({path}) or scene=True, not both")
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no MJCF model file at {path}")
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+        model = spec.compile()
+    except ValueError as err:
+        raise ValueError(f"cannot compile MuJoCo model {path}: {err}") from err
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, CORE_BODY) < 0:
+        raise ValueError(f"{path} has no body named {CORE_BODY!r}: not a tiltquad model")
+    if massless_tilt:
+        model = _compile_massless_tilt(spec, model)
+    return model
+
+
+def _compile_massless_tilt(spec: mujoco.MjSpec, model: mujoco.MjModel) -> mujoco.MjModel:
+    """Move the tilt bodies' mass and inertia into the core (and their hinge inertia into the
+    joint armature), keeping the total mass, centre of mass and zero-tilt inertia."""
+    core = _core_id(model)
+    tilt = [b for b in _vehicle_bodies(model) if b != core]
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass, com, inertia = _composite_inertia(model, data, _vehicle_bodies(model))
+    mass_matrix = _full_mass_matrix(model, data)
+
+    for b in tilt:
+        body = spec.body(model.body(b).name)
+        body.mass = _TINY_MASS
+        body.inertia = [_TINY_INERTIA] * 3
+        body.fullinertia = [np.nan] + [0.0] * 5  # use mass/inertia/iquat
+    tiny = spec.compile()
+    tiny_data = mujoco.MjData(tiny)
+    mujoco.mj_forward(tiny, tiny_data)
+
+    # Servo dynamics unchanged: armature takes the hinge inertia the tilt bodies no longer have.
+    tiny_matrix = _full_mass_matrix(tiny, tiny_data)
+    for j in range(model.njnt):
+        if model.jnt_bodyid[j] in tilt:
+            dof = model.jnt_dofadr[j]
+            spec.joint(model.joint(j).name).armature += (
+                mass_matrix[dof, dof] - tiny_matrix[dof, dof]
+            )
+
+    # Core = whole vehicle minus the tiny tilt bodies, all in the core frame.
+    rot = data.xmat[core].reshape(3, 3)
+    com_b = rot.T @ (com - data.xpos[core])
+    inertia_b = rot.T @ inertia @ rot
+    core_mass = mass
+    core_first_moment = mass * com_b
+    core_inertia = inertia_b.copy()
+    tiny_rot = tiny_data.xmat[core].reshape(3, 3)
+    for b in tilt:
+        m_b = tiny.body_mass[b]
+        c_b = tiny_rot.T @ (tiny_data.xipos[b] - tiny_data.xpos[core])
+        r_b = tiny_rot.T @ tiny_data.ximat[b].reshape(3, 3)
+        core_inertia -= r_b @ np.diag(tiny.body_inertia[b]) @ r_b.T
+        core_inertia -= _parallel_axis(m_b, c_b - com_b)
+        core_mass -= m_b
+        core_first_moment -= m_b * c_b
+    core_com = core_first_moment / core_mass
+    core_inertia -= _parallel_axis(core_mass, core_com - com_b)
+
+    body = spec.body(CORE_BODY)
+    body.mass = core_mass
+    body.ipos = core_com
+    off_diagonal = core_inertia - np.diag(np.diag(core_inertia))
+    if np.abs(off_diagonal).max() <= 1e-12 * np.trace(core_inertia):
+        # Principal axes = body axes: keep iquat = identity, body_inertia = diag(Ixx, Iyy, Izz).
+        body.inertia = np.diag(core_inertia)
+        body.iquat = [1.0, 0.0, 0.0, 0.0]
+        body.fullinertia = [np.nan] + [0.0] * 5
+    else:
+        i = core_inertia
+        body.fullinertia = [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
+    return spec.compile()
+
+
+# --------------------------------------------------------------------------------------------
+# Rigid-body numbers
+
+
+def vehicle_params(model: mujoco.MjModel) -> VehicleParams:
+    """Total mass, zero-tilt inertia about the centre of mass and gravity of the compiled model.
+
+    The inertia sums every body of the vehicle (core and rotor groups) with its parallel-axis
+    term, at ``qpos0`` (zero tilt), and expresses it in the core body frame.
+
+    Args:
+        model: a compiled tiltquad model (vehicle or scene).
+
+    Returns:
+        ``VehicleParams`` with mass (kg), inertia diag(Ixx, Iyy, Izz) (shape (3,), kg m^2) and
+        gravity (shape (3,), m/s^2, world frame).
+
+    Raises:
+        ValueError: the zero-tilt inertia is not diagonal in the core body frame.
+    """
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    mass, _, inertia = _composite_inertia(model, data, _vehicle_bodies(model))
+    rot = data.xmat[_core_id(model)].reshape(3, 3)
+    inertia_b = rot.T @ inertia @ rot
+    off_diagonal = inertia_b - np.diag(np.diag(inertia_b))
+    if np.abs(off_diagonal).max() > 1e-9 * np.trace(inertia_b):
+        raise ValueError(f"zero-tilt inertia is not diagonal in the body frame:\n{inertia_b}")
+    return VehicleParams(
+        mass=float(mass), inertia=np.diag(inertia_b).copy(), gravity=model.opt.gravity.copy()
+    )
+
+
+def _core_id(model: mujoco.MjModel) -> int:
+    core = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, CORE_BODY)
+    if core < 0:
+        raise ValueError(f"model has no body named {CORE_BODY!r}")
+    return core
+
+
+def _vehicle_bodies(model: mujoco.MjModel) -> list[int]:
+    """Ids of the core body and every body below it."""
+    core = _core_id(model)
+    return [b for b in range(model.nbody) if model.body_rootid[b] == core]
+
+
+def _parallel_axis(mass: float, r: np.ndarray) -> np.ndarray:
+    """Inertia of a point mass at offset r about the origin, shape (3, 3)."""
+    return mass * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
+
+
+def _composite_inertia(
+    model: mujoco.MjModel, data: mujoco.MjData, bodies: list[int]
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Mass, world centre of mass (3,) and world-frame inertia about it (3, 3) of ``bodies``
+    (needs ``mj_kinematics``)."""
+    masses = model.body_mass[bodies]
+    mass = masses.sum()
+    com = masses @ data.xipos[bodies] / mass
+    inertia = np.zeros((3, 3))
+    for b in bodies:
+        rot = data.ximat[b].reshape(3, 3)
+        inertia += rot @ np.diag(model.body_inertia[b]) @ rot.T
+        inertia += _parallel_axis(model.body_mass[b], data.xipos[b] - com)
+    return mass, com, inertia
+
+
+def _full_mass_matrix(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    return mass_matrix
+
+
+# --------------------------------------------------------------------------------------------
+# Rotor geometry and the wrench map
+
+
+@dataclass(frozen=True)
+class RotorGeometry:
+    """Rotor layout and constants read from a compiled model (n rotors; n = 4 for tiltquad).
+
+    Arrays are read-only. Ids index the compiled model they came from.
+
+    Attributes:
+        position: p_i, propeller centre (= pivot of both hinges) in the core body frame,
+            shape (n, 3), m.
+        arm_rotation: R_i, columns = arm frame axes in the core body frame: servo axis, push
+            axis, thrust axis at zero tilt. Shape (n, 3, 3).
+        spin: sigma_i = +-1, sign of the reaction torque along the thrust (+1: clockwise seen
+            from above), shape (n,).
+        kappa: k_m / k_f, reaction torque per thrust, m.
+        kf: thrust coefficient k_f, T = k_f omega^2, N / (rad/s)^2.
+        thrust_max: T_max, upper end of the thrust ctrlrange, shape (n,), N.
+        time_constant: first-order rotor lag of the thrust, shape (n,), s.
+        servo_range: servo hinge limits [lo, hi], shape (n, 2), rad.
+        push_range: push hinge limits [lo, hi], shape (n, 2), rad.
+        body_id: core body id.
+        thrust_actuator_id, servo_actuator_id, push_actuator_id: actuator ids, shape (n,).
+        servo_joint_id, push_joint_id: hinge joint ids, shape (n,).
+        servo_qposadr, push_qposadr: the hinges' addresses in ``qpos``, shape (n,).
+        servo_dofadr, push_dofadr: the hinges' addresses in ``qvel``, shape (n,).
+        thrust_site_id: site ids, shape (n,).
+    """
+
+    position: np.ndarray
+    arm_rotation: np.ndarray
+    spin: np.ndarray
+    kappa: float
+    kf: float
+    thrust_max: np.ndarray
+    time_constant: np.ndarray
+    servo_range: np.ndarray
+    push_range: np.ndarray
+    body_id: int
+    thrust_actuator_id: np.ndarray
+    servo_actuator_id: np.ndarray
+    push_actuator_id: np.ndarray
+    servo_joint_id: np.ndarray
+    push_joint_id: np.ndarray
+    servo_qposadr: np.ndarray
+    push_qposadr: np.ndarray
+    servo_dofadr: np.ndarray
+    push_dofadr: np.ndarray
+    thrust_site_id: np.ndarray
+
+    def __post_init__(self) -> None:
+        for value in vars(self).values():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
+    @property
+    def n_rotors(self) -> int:
+        """Number of rotor groups n."""
+        return len(self.spin)
+
+    @property
+    def km(self) -> float:
+        """Torque coefficient k_m = kappa k_f, N m / (rad/s)^2."""
+        return self.kappa * self.kf
+
+    @property
+    def omega_max(self) -> np.ndarray:
+        """Rotor speed limit sqrt(T_max / k_f), shape (n,), rad/s."""
+        return np.sqrt(self.thrust_max / self.kf)
+
+
+def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
+    """Read the rotor geometry from a compiled model and check the assumptions of the wrench map.
+
+    Rotor i (1-based) consists of actuator and site ``thrust{i}``, hinges and position
+    actuators ``servo{i}``, ``push{i}``, and the custom numeric ``kf``. Geometry is taken at
+    ``qpos0`` (zero tilt).
+
+    Args:
+        model: a compiled tiltquad model.
+
+    Returns:
+        The rotor geometry.
+
+    Raises:
+        ValueError: a named element is missing, or the model breaks an assumption of the linear
+            wrench map: the hinge axes and the thrust axis are not orthonormal and right-handed,
+            the hinges do not meet at the thrust site, a thrust gear is not [0, 0, 1, 0, 0, +-kappa]
+            with one common kappa, or the thrust gain is not 1.
+    """
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    core = _core_id(model)
+    core_rot = data.xmat[core].reshape(3, 3)
+
+    def lookup(obj: mujoco.mjtObj, name: str) -> int:
+        index = mujoco.mj_name2id(model, obj, name)
+        if index < 0:
+            raise ValueError(f"model has no {obj.name.removeprefix('mjOBJ_').lower()} {name!r}")
+        return index
+
+    n = 0
+    while mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"thrust{n + 1}") >= 0:
+        n += 1
+    if n == 0:
+        raise ValueError("model has no actuator 'thrust1'")
+    rotors = range(1, n + 1)
+    act = mujoco.mjtObj.mjOBJ_ACTUATOR
+    jnt = mujoco.mjtObj.mjOBJ_JOINT
+    thrust_act = np.array([lookup(act, f"thrust{i}") for i in rotors])
+    servo_act = np.array([lookup(act, f"servo{i}") for i in rotors])
+    push_act = np.array([lookup(act, f"push{i}") for i in rotors])
+    servo_jnt = np.array([lookup(jnt, f"servo{i}") for i in rotors])
+    push_jnt = np.array([lookup(jnt, f"push{i}") for i in rotors])
+    site = np.array([lookup(mujoco.mjtObj.mjOBJ_SITE, f"thrust{i}") for i in rotors])
+    kf_id = lookup(mujoco.mjtObj.mjOBJ_NUMERIC, "kf")
+
+    gear = model.actuator_gear[thrust_act]
+    if np.any(model.actuator_trntype[thrust_act] != mujoco.mjtTrn.mjTRN_SITE) or np.any(
+        model.actuator_trnid[thrust_act, 0] != site
+    ):
+        raise ValueError("each actuator thrust{i} must act on site thrust{i}")
+    if np.any(gear[:, [0, 1, 3, 4]] != 0) or np.any(gear[:, 2] != 1):
+        raise ValueError(f"thrust gears must be [0, 0, 1, 0, 0, +-kappa], got\n{gear}")
+    if np.any(model.actuator_gainprm[thrust_act, 0] != 1) or np.any(
+        model.actuator_biastype[thrust_act] != mujoco.mjtBias.mjBIAS_NONE
+    ):
+        raise ValueError("thrust actuators must have gain 1 and no bias (ctrl in N)")
+    kappa = np.abs(gear[:, 5])
+    if np.ptp(kappa) > 1e-12 * kappa.max() or kappa.min() == 0:
+        raise ValueError(f"thrust reaction torques must share one kappa > 0, got {gear[:, 5]}")
+
+    position = np.empty((n, 3))
+    arm_rotation = np.empty((n, 3, 3))
+    for k in range(n):
+        site_pos = data.site_xpos[site[k]]
+        for j in (servo_jnt[k], push_jnt[k]):
+            offset = site_pos - data.xanchor[j]
+            miss = offset - np.dot(offset, data.xaxis[j]) * data.xaxis[j]
+            if np.linalg.norm(miss) > 1e-9:
+                raise ValueError(
+                    f"hinge {model.joint(j).name!r} misses site thrust{k + 1} by "
+                    f"{np.linalg.norm(miss):.3g} m"
+                )
+        axes = np.column_stack(
+            [
+                data.xaxis[servo_jnt[k]],
+                data.xaxis[push_jnt[k]],
+                data.site_xmat[site[k]].reshape(3, 3)[:, 2],
+            ]
+        )
+        rot = core_rot.T @ axes
+        if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-9 or np.linalg.det(rot) < 0:
+            raise ValueError(
+                f"rotor {k + 1}: servo axis, push axis and thrust axis are not a right-handed "
+                f"orthonormal frame:\n{rot}"
+            )
+        position[k] = core_rot.T @ (site_pos - data.xpos[core])
+        arm_rotation[k] = rot
+
+    return RotorGeometry(
+        position=position,
+        arm_rotation=arm_rotation,
+        spin=np.sign(gear[:, 5]),
+        kappa=float(kappa[0]),
+        kf=float(model.numeric_data[model.numeric_adr[kf_id]]),
+        thrust_max=model.actuator_ctrlrange[thrust_act, 1].copy(),
+        time_constant=model.actuator_dynprm[thrust_act, 0].copy(),
+        servo_range=model.jnt_range[servo_jnt].copy(),
+        push_range=model.jnt_range[push_jnt].copy(),
+        body_id=core,
+        thrust_actuator_id=thrust_act,
+        servo_actuator_id=servo_act,
+        push_actuator_id=push_act,
+        servo_joint_id=servo_jnt,
+        push_joint_id=push_jnt,
+        servo_qposadr=model.jnt_qposadr[servo_jnt].copy(),
+        push_qposadr=model.jnt_qposadr[push_jnt].copy(),
+        servo_dofadr=model.jnt_dofadr[servo_jnt].copy(),
+        push_dofadr=model.jnt_dofadr[push_jnt].copy(),
+        thrust_site_id=site,
+    )
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix S(v), S(v) x = v x x."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def wrench_map(model_or_geometry: mujoco.MjModel | RotorGeometry) -> np.ndarray:
+    """The constant map A from arm-frame thrust vectors to the body wrench (DESIGN.md).
+
+    w = [u; tau_b] = A f with f = [f_1; ...; f_n], f_i in rotor i's arm frame (N); u is the body
+    force (N) and tau_b the body torque about the core body origin = centre of mass (N m), both in
+    the core body frame. A_i = [R_i ; (S(p_i) + sigma_i kappa I) R_i].
+
+    Args:
+        model_or_geometry: a compiled model or its :class:`RotorGeometry`.
+
+    Returns:
+        A, shape (6, 3 n); columns 3 i .. 3 i + 2 belong to rotor i + 1.
+    """
+    geometry = (
+        model_or_geometry
+        if isinstance(model_or_geometry, RotorGeometry)
+        else rotor_geometry(model_or_geometry)
+    )
+    n = geometry.n_rotors
+    a = np.empty((6, 3 * n))
+    for i in range(n):
+        rot = geometry.arm_rotation[i]
+        arm = _skew(geometry.position[i]) + geometry.spin[i] * geometry.kappa * np.eye(3)
+        a[:3, 3 * i : 3 * i + 3] = rot
+        a[3:, 3 * i : 3 * i + 3] = arm @ rot
+    return a
+
+
+def thrust_vectors_from_angles(
+    geometry: RotorGeometry,
+    servo: np.ndarray,
+    push: np.ndarray,
+    thrust: np.ndarray,
+) -> np.ndarray:
+    """Forward kinematics of the gimbals: arm-frame thrust vectors from hinge angles.
+
+    f_i = T_i [sin(beta_i), -sin(alpha_i) cos(beta_i), cos(alpha_i) cos(beta_i)], i.e. the thrust
+    axis e_z turned by push beta_i about the arm frame's y, then by servo alpha_i about its x
+    (the MJCF chain core -> servo{i} -> push{i}).
+
+    Args:
+        geometry: the rotor geometry (sets n).
+        servo: servo angles alpha_i, shape (n,), rad.
+        push: push angles beta_i, shape (n,), rad.
+        thrust: thrust magnitudes T_i, shape (n,), N.
+
+    Returns:
+        f, shape (n, 3), N; ``f.ravel()`` is the f of :func:`wrench_map`.
+    """
+    n = geometry.n_rotors
+    alpha, beta, magnitude = (
+        np.broadcast_to(np.asarray(x, float), (n,)) for x in (servo, push, thrust)
+    )
+    return magnitude[:, None] * np.column_stack(
+        [np.sin(beta), -np.sin(alpha) * np.cos(beta), np.cos(alpha) * np.cos(beta)]
+    )

@@ -1,0 +1,221 @@
+"""Plants behind one interface: `PaperPlant`, the paper's own model (eq. 3); the MuJoCo plant
+lives in `tiltquad.mujoco_plant` and follows the same `Plant` protocol.
+
+PaperPlant integrates eq. (3) for the full 6-DOF vehicle, the two subsystems coupled through
+R_E2B(eta):
+
+    J(eta) eta_ddot + C(eta, eta_dot) eta_dot = R1^T (tau_b + tau_f^b)
+    m_v xi_ddot = R_E2B^T u + F_g + F_f
+
+with the time-varying inertia and damping of Tables 1 and 2 (`tiltquad.uncertainty`):
+
+* tau_f^b = -g(t) |omega_b| omega_b is a body-frame damping torque on the body rates, so its
+  generalised form is R1^T tau_f^b like the control torque (Open point 3); the paper adds its
+  tau_f to tau directly, which differs by R1^T.
+* F_f = -d(t) |xi_dot| xi_dot in the world frame; F_g = m_v g with g = [0, 0, -9.81] (z up,
+  Open point 2).
+* Frozen inertia (Open point 9): I_v(t) enters J and C, the R1^T I_v_dot R1 eta_dot term is
+  dropped, as in MuJoCo when `body_inertia` is rewritten each step.
+
+Integrator: classical Runge-Kutta 4 with the wrench (u, tau_b, both body frame) held over each
+control step (zero-order hold, as a real actuator command) and the time-varying parameters
+evaluated at the stage times. The dynamics are smooth with time scales of 0.1 s or more, so
+RK4 at 1 ms has a local error far below 1e-9 rad and the plant is an accurate oracle for the
+MuJoCo cross-check; ``substeps`` subdivides the control step if a user wants it finer.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol
+
+import numpy as np
+
+from . import frames
+from .state import State, VehicleParams, Wrench
+from .uncertainty import Sinusoids, Uncertainty
+
+
+class Plant(Protocol):
+    """What `tiltquad.sim.simulate` needs of a plant.
+
+    Attributes:
+        dt: the control period, s.
+        params: nominal vehicle parameters (mass, inertia, gravity).
+        uncertainty: the true time-varying parameters.
+    """
+
+    dt: float
+    params: VehicleParams
+    uncertainty: Uncertainty
+
+    def reset(self) -> State:
+        """Back to the initial state; returns it."""
+        ...
+
+    def step(self, command: Any) -> State:
+        """Apply ``command`` over one control period; returns the new state."""
+        ...
+
+
+def damping_torque(omega_b: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Body-frame rotational damping tau_f^b = -g |omega_b| omega_b, (3,), N m (Table 1)."""
+    return -g * np.abs(omega_b) * omega_b
+
+
+def damping_force(xi_dot: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """World-frame translational damping F_f = -d |xi_dot| xi_dot, (3,), N (Table 2)."""
+    return -d * np.abs(xi_dot) * xi_dot
+
+
+def _columns(s: Sinusoids) -> tuple[tuple[float, float, float, float], ...]:
+    """Per axis (mean, amplitude, omega, phase) as floats."""
+    return tuple(
+        tuple(float(v) for v in axis)
+        for axis in zip(s.mean, s.amplitude, s.omega, s.phase)
+    )
+
+
+class PaperPlant:
+    """The paper's 6-DOF model, eq. (3), integrated with RK4 (see the module docstring).
+
+    Args:
+        params: nominal mass, inertia and gravity (from the compiled MuJoCo model).
+        uncertainty: true time-varying inertia and damping (Tables 1 and 2 by default).
+        dt: control period, s (1 ms: the paper's filters have l = 10 ms).
+        substeps: RK4 steps per control period.
+        xi0, eta0: initial position (m) and Euler angles (rad), shape (3,); velocities start
+            at zero (Sect. 4).
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        uncertainty: Uncertainty | None = None,
+        *,
+        dt: float = 1e-3,
+        substeps: int = 1,
+        xi0: np.ndarray | None = None,
+        eta0: np.ndarray | None = None,
+    ) -> None:
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps}")
+        self.params = params
+        self.uncertainty = unc = uncertainty if uncertainty is not None else Uncertainty()
+        # Scalar copies for the hot path of `derivative`.
+        self._mass = float(params.mass)
+        self._g = tuple(float(v) for v in params.gravity)
+        self._i0 = tuple(float(v) for v in params.inertia)
+        self._inertia = _columns(unc.inertia_variation)
+        self._gdamp = _columns(unc.rot_damping)
+        self._ddamp = _columns(unc.trans_damping)
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self._x0 = np.zeros(12)
+        if xi0 is not None:
+            self._x0[0:3] = xi0
+        if eta0 is not None:
+            self._x0[6:9] = eta0
+        self.reset()
+
+    def reset(self) -> State:
+        """Back to the initial state at t = 0."""
+        self.t = 0.0
+        self._steps = 0
+        self.x = self._x0.copy()
+        return self.state
+
+    @property
+    def state(self) -> State:
+        """The current `State`."""
+        x = self.x
+        eta, eta_dot = x[6:9].copy(), x[9:12].copy()
+        return State(self.t, x[0:3].copy(), x[3:6].copy(), eta, eta_dot,
+                     frames.r1(eta) @ eta_dot)
+
+    def derivative(self, t: float, x: np.ndarray, wrench: Wrench) -> np.ndarray:
+        """dx/dt of the state x = [xi, xi_dot, eta, eta_dot] (12,) under a body wrench.
+
+        eq. (3) is evaluated in its Newton-Euler form, I omega_dot + omega x I omega =
+        tau_b + tau_f^b with omega = R1 eta_dot, then eta_ddot = R1^-1 (omega_dot - R1_dot
+        eta_dot). For a frozen inertia this is the same equation as J eta_ddot + C eta_dot =
+        R1^T (tau_b + tau_f^b) (the tests check it against `frames.inertia_and_coriolis`), in
+        scalar arithmetic because RK4 calls it four times a step.
+        """
+        _, _, _, vx, vy, vz, phi, theta, psi, dphi, dtheta, dpsi = x.tolist()
+        ux, uy, uz = wrench.force.tolist()
+        tx, ty, tz = wrench.torque.tolist()
+        sin, cos = math.sin, math.cos
+        sf, cf, st, ct, sp, cp = sin(phi), cos(phi), sin(theta), cos(theta), sin(psi), cos(psi)
+        ix, iy, iz = (
+            n + mu + a * sin(w * t + ph) for n, (mu, a, w, ph) in zip(self._i0, self._inertia)
+        )
+        gx, gy, gz = (m + a * sin(w * t + ph) for m, a, w, ph in self._gdamp)
+        dx, dy, dz = (m + a * sin(w * t + ph) for m, a, w, ph in self._ddamp)
+        # Body rates, eq. (2), and body-frame damping (Table 1).
+        p = dphi - st * dpsi
+        q = cf * dtheta + sf * ct * dpsi
+        r = -sf * dtheta + cf * ct * dpsi
+        wp = (tx - gx * abs(p) * p - (iz - iy) * q * r) / ix
+        wq = (ty - gy * abs(q) * q - (ix - iz) * r * p) / iy
+        wr = (tz - gz * abs(r) * r - (iy - ix) * p * q) / iz
+        # Subtract R1_dot eta_dot, then apply R1^-1.
+        b0 = wp + ct * dtheta * dpsi
+        b1 = wq + sf * dphi * dtheta - (cf * ct * dphi - sf * st * dtheta) * dpsi
+        b2 = wr + cf * dphi * dtheta + (sf * ct * dphi + cf * st * dtheta) * dpsi
+        tt = st / ct
+        # World force: R_E2B^T u + F_g + F_f (Table 2), eq. (1).
+        fx = ct * cp * ux + (-cf * sp + sf * st * cp) * uy + (sf * sp + cf * st * cp) * uz
+        fy = ct * sp * ux + (cf * cp + sf * st * sp) * uy + (-sf * cp + cf * st * sp) * uz
+        fz = -st * ux + sf * ct * uy + cf * ct * uz
+        m = self._mass
+        return np.array([
+            vx, vy, vz,
+            (fx - dx * abs(vx) * vx) / m + self._g[0],
+            (fy - dy * abs(vy) * vy) / m + self._g[1],
+            (fz - dz * abs(vz) * vz) / m + self._g[2],
+            dphi, dtheta, dpsi,
+            b0 + sf * tt * b1 + cf * tt * b2,
+            cf * b1 - sf * b2,
+            (sf * b1 + cf * b2) / ct,
+        ])
+
+    def step(self, command: Wrench) -> State:
+        """Hold the body wrench ``command`` over one control period; returns the new state."""
+        h = self.dt / self.substeps
+        x, t = self.x, self.t
+        for _ in range(self.substeps):
+            k1 = self.derivative(t, x, command)
+            k2 = self.derivative(t + h / 2, x + h / 2 * k1, command)
+            k3 = self.derivative(t + h / 2, x + h / 2 * k2, command)
+            k4 = self.derivative(t + h, x + h * k3, command)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            t += h
+        self._steps += 1
+        self.x, self.t = x, self._steps * self.dt
+        return self.state
+
+
+def true_f13(
+    state: State, alpha1: np.ndarray, alpha1_dot: np.ndarray, params: VehicleParams,
+    uncertainty: Uncertainty,
+) -> np.ndarray:
+    """The true F13 = tau_f - C(eta, eta_dot) alpha1 - J(eta) alpha1_dot of eq. (23), with
+    the true inertia and damping at state.t and the generalised damping R1^T tau_f^b
+    (Open point 3) and the Christoffel C (Open point 1); (3,), N m."""
+    inertia = uncertainty.inertia(state.t, params.inertia)
+    jm, c = frames.inertia_and_coriolis(state.eta, state.eta_dot, inertia)
+    tau_f = frames.r1(state.eta).T @ damping_torque(
+        state.omega_b, uncertainty.rot_damping(state.t)
+    )
+    return tau_f - c @ alpha1 - jm @ alpha1_dot
+
+
+def true_f2(
+    state: State, alpha2_dot: np.ndarray, params: VehicleParams, uncertainty: Uncertainty
+) -> np.ndarray:
+    """The true F2 = F_f / m_v - alpha2_dot of eq. (43) at state.t; (3,), m/s^2."""
+    d = uncertainty.trans_damping(state.t)
+    return damping_force(state.xi_dot, d) / params.mass - alpha2_dot

@@ -1,0 +1,106 @@
+"""Gaussian radial basis function networks (Lemma 3 of the paper).
+
+g(X) = W^T S(X) + eps with S(X) = [s_1(X) ... s_m(X)]^T and
+s_i(X) = exp(-(X - mu_i)^T (X - mu_i) / sigma_i^2): the width enters as sigma^2, with no
+factor 2 (EQUATIONS.md Open point 7).
+
+Layout (Open point 7; the paper gives only the node counts): each network normalises its input
+box [lo, hi] to [-1, 1]^d and places its m centres on a scrambled Halton sequence in that cube
+(low discrepancy, so any m covers the box evenly, unlike a grid that needs m = k^d). All widths
+are equal to ``width_scale`` times the mean nearest-neighbour distance of the centres, so
+neighbouring Gaussians overlap and S varies smoothly. Different seeds give different centre
+sets, so networks that share an input are still linearly independent functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import qmc
+
+
+@dataclass(frozen=True)
+class RBFNetwork:
+    """A Gaussian RBF regressor S: R^d -> R^m on the input box [lo, hi].
+
+    Attributes:
+        centres: centres mu_i in normalised coordinates, shape (m, d), inside [-1, 1]^d.
+        widths: widths sigma_i in normalised coordinates, shape (m,).
+        lo, hi: the input box in physical units, shape (d,) each; an input x is normalised as
+            (x - (hi + lo)/2) / ((hi - lo)/2) before evaluation.
+    """
+
+    centres: np.ndarray
+    widths: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def __post_init__(self) -> None:
+        m, d = self.centres.shape
+        if self.widths.shape != (m,) or self.lo.shape != (d,) or self.hi.shape != (d,):
+            raise ValueError(
+                f"RBFNetwork shapes disagree: centres {self.centres.shape}, widths "
+                f"{self.widths.shape}, lo {self.lo.shape}, hi {self.hi.shape}"
+            )
+        if not np.all(self.hi > self.lo):
+            raise ValueError(f"RBFNetwork input box needs hi > lo, got lo={self.lo}, hi={self.hi}")
+        if not np.all(self.widths > 0):
+            raise ValueError("RBFNetwork widths must be positive")
+        # Precomputed terms of |x - mu|^2 / sigma^2 = (|x|^2 - 2 mu.x + |mu|^2) / sigma^2.
+        inv_s2 = 1.0 / self.widths**2
+        object.__setattr__(self, "_mid", (self.hi + self.lo) / 2)
+        object.__setattr__(self, "_inv_half", 2.0 / (self.hi - self.lo))
+        object.__setattr__(self, "_a", 2.0 * self.centres * inv_s2[:, None])
+        object.__setattr__(self, "_b", -np.sum(self.centres**2, axis=1) * inv_s2)
+        object.__setattr__(self, "_inv_s2", inv_s2)
+
+    @property
+    def size(self) -> int:
+        """Number of nodes m."""
+        return self.centres.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        """Input dimension d."""
+        return self.centres.shape[1]
+
+    @classmethod
+    def halton(
+        cls,
+        m: int,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        *,
+        seed: int = 0,
+        width_scale: float = 1.0,
+    ) -> RBFNetwork:
+        """A network of ``m`` >= 2 nodes with scrambled-Halton centres on the box [lo, hi]
+        (physical units, shape (d,)) and equal widths of ``width_scale`` times the centres'
+        mean nearest-neighbour distance (normalised units)."""
+        lo = np.asarray(lo, dtype=float)
+        hi = np.asarray(hi, dtype=float)
+        if m < 2:
+            raise ValueError(f"an RBF network needs at least 2 nodes, got m={m}")
+        if width_scale <= 0:
+            raise ValueError(f"width_scale must be positive, got {width_scale}")
+        sampler = qmc.Halton(d=lo.size, scramble=True, seed=seed)
+        centres = 2.0 * sampler.random(m) - 1.0
+        dist, _ = cKDTree(centres).query(centres, k=2)
+        sigma = width_scale * float(np.mean(dist[:, 1]))
+        return cls(centres=centres, widths=np.full(m, sigma), lo=lo, hi=hi)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """S(x) for one input x of shape (d,) -> (m,), or a batch (N, d) -> (N, m)."""
+        xn = (np.asarray(x, dtype=float) - self._mid) * self._inv_half
+        if xn.ndim == 1:
+            return np.exp(self._a @ xn + self._b - (xn @ xn) * self._inv_s2)
+        sq = np.sum(xn * xn, axis=1)
+        return np.exp(xn @ self._a.T + self._b - sq[:, None] * self._inv_s2)
+
+    def reference(self, x: np.ndarray) -> np.ndarray:
+        """S(x) for one input (d,) by the textbook formula of Lemma 3 (a test oracle), (m,)."""
+        xn = (np.asarray(x, dtype=float) - self._mid) * self._inv_half
+        d2 = np.sum((xn[None, :] - self.centres) ** 2, axis=1)
+        return np.exp(-d2 / self.widths**2)

@@ -1,0 +1,184 @@
+"""The closed loop: plant state -> controller -> (allocation) -> plant, at the control period
+of the plant, recorded into a `FlightLog`.
+
+Exit statuses: ``completed``; ``diverged`` (a non-finite state or command, or a tracking error
+beyond `RUNAWAY_ERROR`); ``singularity`` (|theta| within `SINGULARITY_MARGIN` of pi/2, where
+eq. (2) and the paper's controllers break down); ``floor`` (the MuJoCo vehicle touched the
+ground). Whatever was recorded up to the exit is kept.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from .control import SixDofController
+from .plants import Plant, true_f13, true_f2
+from .trajectories import PAPER_REFERENCE, Reference
+
+STATUSES = ("completed", "diverged", "singularity", "floor")
+#: |theta| closer than this to pi/2 (rad) stops the run with status 'singularity'.
+SINGULARITY_MARGIN = 0.05
+#: A tracking error beyond this (rad or m) stops the run with status 'diverged'.
+RUNAWAY_ERROR = 100.0
+#: P1/P2 excitation (lambda_min, rank) is sampled every this many control steps.
+EXCITATION_EVERY = 10
+
+
+@dataclass
+class FlightLog:
+    """Everything one flight recorded, one row per control step (N rows, t = k dt).
+
+    Arrays of shape (N, 3) unless noted: eta, eta_d (rad); xi, xi_d (m); force (N, body),
+    torque (N m, body); f13_hat, f13_true (N m); f2_hat, f2_true (m/s^2). Shape (N,): t (s),
+    w_c_norm, w_b_norm, l1_norm, l2_norm. Excitation samples every `EXCITATION_EVERY` steps:
+    exc_t (s), p1_lambda_min, p1_rank, p2_lambda_min, p2_rank (NaN / -1 for ANC, which has
+    no P).
+    """
+
+    controller: str
+    plant: str
+    seed: int
+    dt: float
+    t: np.ndarray
+    eta: np.ndarray
+    eta_d: np.ndarray
+    xi: np.ndarray
+    xi_d: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    f13_hat: np.ndarray
+    f13_true: np.ndarray
+    f2_hat: np.ndarray
+    f2_true: np.ndarray
+    w_c_norm: np.ndarray
+    w_b_norm: np.ndarray
+    l1_norm: np.ndarray
+    l2_norm: np.ndarray
+    exc_t: np.ndarray
+    p1_lambda_min: np.ndarray
+    p1_rank: np.ndarray
+    p2_lambda_min: np.ndarray
+    p2_rank: np.ndarray
+    status: str = "completed"
+    message: str = ""
+    wall_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated time actually flown, s."""
+        return float(self.t[-1]) if self.t.size else 0.0
+
+
+def _alloc(n: int, width: int | None = 3) -> np.ndarray:
+    return np.full((n, width) if width else n, np.nan)
+
+
+def simulate(
+    plant: Plant,
+    controller: SixDofController,
+    duration: float,
+    *,
+    reference: Reference = PAPER_REFERENCE,
+    seed: int = 0,
+    plant_name: str = "paper",
+    progress: Callable[[int], None] | None = None,
+) -> FlightLog:
+    """Fly ``controller`` on ``plant`` for ``duration`` s along ``reference``.
+
+    The controller's period must equal the plant's control period. ``progress`` is called
+    with the number of steps done every 1000 steps. Returns a `FlightLog` whose status says
+    how the run ended.
+    """
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    if not math.isclose(controller.dt, plant.dt, rel_tol=1e-12):
+        raise ValueError(
+            f"controller period {controller.dt} s differs from the plant's {plant.dt} s"
+        )
+    dt = plant.dt
+    steps = int(round(duration / dt))
+    n = steps + 1
+    log = FlightLog(
+        controller.name, plant_name, seed, dt, np.arange(n) * dt,
+        *(_alloc(n) for _ in range(10)), *(_alloc(n, None) for _ in range(4)),
+        *(np.full(n // EXCITATION_EVERY + 1, np.nan) for _ in range(5)),
+    )
+    params, unc = plant.params, plant.uncertainty
+    rot, tra = controller.rotational, controller.translational
+    has_p = hasattr(rot, "scheme")
+    controller.reset()
+    state = plant.reset()
+    start = time.perf_counter()
+    status, message, k = "completed", "", 0
+    with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
+        for k in range(n):
+            out = controller.update(state, reference)
+            r, tr = out.rotational, out.translational
+            log.eta[k] = state.eta
+            log.eta_d[k] = state.eta - r.error
+            log.xi[k] = state.xi
+            log.xi_d[k] = state.xi - tr.error
+            log.force[k] = out.wrench.force
+            log.torque[k] = out.wrench.torque
+            log.f13_hat[k] = r.estimate
+            log.f13_true[k] = true_f13(state, r.alpha, r.alpha_dot, params, unc)
+            log.f2_hat[k] = tr.estimate
+            log.f2_true[k] = true_f2(state, tr.alpha_dot, params, unc)
+            if has_p:
+                log.w_c_norm[k] = rot.scheme.weight_norm()
+                log.w_b_norm[k] = tra.scheme.weight_norm()
+                log.l1_norm[k] = np.linalg.norm(rot.scheme.leak)
+                log.l2_norm[k] = np.linalg.norm(tra.scheme.leak)
+                if k % EXCITATION_EVERY == 0:
+                    j = k // EXCITATION_EVERY
+                    e1, e2 = rot.excitation(), tra.excitation()
+                    log.exc_t[j] = state.t
+                    log.p1_lambda_min[j], log.p1_rank[j] = e1.lambda_min, e1.rank
+                    log.p2_lambda_min[j], log.p2_rank[j] = e2.lambda_min, e2.rank
+            else:
+                log.w_c_norm[k] = np.linalg.norm(rot.w13)
+                log.w_b_norm[k] = np.linalg.norm(tra.w)
+            status, message = _check(state, out, k)
+            if status != "completed" or k == steps:
+                break
+            state = plant.step(out.wrench)
+            if progress is not None and (k + 1) % 1000 == 0:
+                progress(k + 1)
+    log.wall_s = time.perf_counter() - start
+    log.status, log.message = status, message
+    if k < steps:
+        _truncate_log(log, k + 1)
+    return log
+
+
+def _check(state, out, k: int) -> tuple[str, str]:
+    values = (state.xi, state.xi_dot, state.eta, state.eta_dot, out.wrench.force,
+              out.wrench.torque)
+    if not all(np.all(np.isfinite(v)) for v in values):
+        return "diverged", f"non-finite state or command at t = {state.t:.3f} s"
+    if abs(state.eta[1]) > math.pi / 2 - SINGULARITY_MARGIN:
+        return "singularity", (
+            f"pitch {state.eta[1]:+.3f} rad within {SINGULARITY_MARGIN} rad of the Euler "
+            f"singularity at t = {state.t:.3f} s"
+        )
+    err = max(np.abs(out.rotational.error).max(), np.abs(out.translational.error).max())
+    if err > RUNAWAY_ERROR:
+        return "diverged", f"tracking error {err:.3g} beyond {RUNAWAY_ERROR} at t = {state.t:.3f} s"
+    return "completed", ""
+
+
+def _truncate_log(log: FlightLog, n: int) -> None:
+    for name, value in vars(log).items():
+        if isinstance(value, np.ndarray) and value.shape[0] == log.t.shape[0] and name != "t":
+            setattr(log, name, value[:n])
+    j = (n - 1) // EXCITATION_EVERY + 1
+    for name in ("exc_t", "p1_lambda_min", "p1_rank", "p2_lambda_min", "p2_rank"):
+        setattr(log, name, getattr(log, name)[:j])
+    log.t = log.t[:n]
