@@ -68,6 +68,17 @@ class FlightLog:
     status: str = "completed"
     message: str = ""
     wall_s: float = 0.0
+    # MuJoCo runs only (None on the paper plant), one row per control step:
+    quat: np.ndarray | None = None  # (N, 4) core body orientation, MuJoCo w, x, y, z
+    servo: np.ndarray | None = None  # (N, 4) measured servo joint angles, rad
+    push: np.ndarray | None = None  # (N, 4) measured push joint angles, rad
+    rotor_speed: np.ndarray | None = None  # (N, 4) commanded rotor speeds, rad/s
+    thrust: np.ndarray | None = None  # (N, 4) actual rotor thrusts (after the lag), N
+    wrench_achieved: np.ndarray | None = None  # (N, 6) body wrench the actuators produce
+    alloc_margin: np.ndarray | None = None  # (N,) allocation margin (see allocation.py)
+    alloc_feasible: np.ndarray | None = None  # (N,) bool
+    #: (t, level, text) events: saturation begins/ends, faults, exit. level: INFO/WARN/ERROR.
+    events: list[tuple[float, str, str]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
