@@ -118,6 +118,7 @@ class DenseScheme:
         self._q = np.zeros((3, size))
         self._wt = np.zeros((3, size))
         self._leak = np.zeros((3, size))
+        self.leak_norms = np.zeros(3)
 
     def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)."""
@@ -136,7 +137,8 @@ class DenseScheme:
         b = _block(block, self.size)
         estimate = self._wt[:, b] @ s_bar
         leak = self._leak
-        self._wt -= (gain * c) * (leak @ self.p) / (_row_norms(leak) + eps)[:, None]
+        self.leak_norms = _row_norms(leak)
+        self._wt -= (gain * c) * (leak @ self.p) / (self.leak_norms + eps)[:, None]
         self._wt[:, b] += (gain * e)[:, None] * s_bar
         return estimate
 
@@ -188,7 +190,9 @@ class LowRankScheme:
         self.rank = 0
         self._q = np.zeros((3, size))
         self._wt = np.zeros((3, size))
+        self._w_sq = 0.0
         self._leak = np.zeros((3, size))
+        self.leak_norms = np.zeros(3)
 
     def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)."""
@@ -205,14 +209,17 @@ class LowRankScheme:
         if norm_s > 0.0:
             c = u @ s_f
             v = s_f - c @ u
-            c2 = u @ v  # second Gram-Schmidt pass keeps U orthonormal to round-off
-            v -= c2 @ u
-            c += c2
+            rho = float(np.sqrt(v @ v))
+            append = rho > 1e-12 * norm_s
+            if append:  # a second Gram-Schmidt pass keeps U orthonormal to round-off
+                c2 = u @ v
+                v -= c2 @ u
+                c += c2
+                rho = float(np.sqrt(v @ v))
             self._h[:, :r] += wy[:, None] * c
             wc = w * c
             m[:r, :r] += wc[:, None] * c
-            rho = float(np.sqrt(v @ v))
-            if rho > 1e-12 * norm_s:
+            if append:
                 q = v / rho
                 self._u[r] = q
                 m[:r, r] = m[r, :r] = rho * wc
@@ -244,6 +251,8 @@ class LowRankScheme:
         self._m[:k, :k] = np.diag(lam)
         self._g[:, :k] = self._wt @ self._u[:k].T
         self._h[:, :k] = self._q @ self._u[:k].T
+        wt = self._wt.ravel()
+        self._w_sq = float(wt @ wt)
         self.rank = k
 
     def estimate_then_adapt(
@@ -254,13 +263,17 @@ class LowRankScheme:
         r = self.rank
         b = _block(block, self.size)
         us = self._u[:r, b] @ s_bar
-        estimate = self._wt[:, b] @ s_bar + self._omega[:, :r] @ us
+        w_s = self._wt[:, b] @ s_bar
+        estimate = w_s + self._omega[:, :r] @ us
         # P^T L = U^T M (U L): its coordinates in the rows of U go into Omega.
-        scale = (gain * c) / (_row_norms(self._leak) + eps)
+        self.leak_norms = _row_norms(self._leak)
+        scale = (gain * c) / (self.leak_norms + eps)
         self._omega[:, :r] -= scale[:, None] * (self._ell[:, :r] @ self._m[:r, :r])
         ge = gain * e
         self._wt[:, b] += ge[:, None] * s_bar
         self._g[:, :r] += ge[:, None] * us
+        # |W|^2 after W[:, b] += ge s^T, without another pass over W.
+        self._w_sq += 2.0 * float(ge @ w_s) + float(ge @ ge) * float(s_bar @ s_bar)
         return estimate
 
     @property
@@ -275,11 +288,11 @@ class LowRankScheme:
         return (self._wt + self._omega[:, :r] @ self._u[:r]).T
 
     def weight_norm(self) -> float:
-        """Frobenius norm of W_hat, from |W|^2 + 2 <G, Omega> + |Omega|^2 (U orthonormal)."""
+        """Frobenius norm of W_hat, from |W|^2 + 2 <G, Omega> + |Omega|^2 (U orthonormal;
+        |W|^2 is carried along and recomputed at every truncation)."""
         r = self.rank
-        om = self._omega[:, :r]
-        wt = self._wt.ravel()
-        sq = float(wt @ wt + 2.0 * np.sum(self._g[:, :r] * om) + np.sum(om * om))
+        om = self._omega[:, :r].ravel()
+        sq = self._w_sq + 2.0 * float(self._g[:, :r].ravel() @ om) + float(om @ om)
         return math.sqrt(max(sq, 0.0))
 
     def dense_p(self) -> np.ndarray:
@@ -323,7 +336,8 @@ def EstimationErrorScheme(  # noqa: N802 - a factory that reads as the paper's n
     Q_dot_i = -delta Q_i + s_f y_i (P(0) = Q(0) = 0) and returns L = P W_hat - Q (h, 3);
     ``estimate_then_adapt(s_bar, e, gain, c, eps, block)`` returns W_hat[block]^T s_bar and
     then steps W_hat_i += gain (S_bar e_i - c P^T L_i / (|L_i| + eps)) with S_bar zero outside
-    ``block`` (gain = Gamma dt); ``weights``, ``weight_norm()``, ``excitation()``.
+    ``block`` (gain = Gamma dt); ``leak`` (L), ``leak_norms`` (|L_i| as used by the last
+    adaptive step), ``weights``, ``weight_norm()``, ``excitation()``.
     """
     if size < 1:
         raise ValueError(f"regressor size must be positive, got {size}")

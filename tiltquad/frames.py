@@ -93,6 +93,40 @@ def inertia_and_coriolis(
     return jm, 0.5 * (jdot + second - third)
 
 
+def inertia_and_coriolis_batch(
+    eta: np.ndarray, eta_dot: np.ndarray, inertia: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """`inertia_and_coriolis` for N states at once: eta, eta_dot, inertia of shape (N, 3) ->
+    J, C of shape (N, 3, 3). Used to evaluate whole flights after the fact."""
+    n = eta.shape[0]
+    sf, cf = np.sin(eta[:, 0]), np.cos(eta[:, 0])
+    st, ct = np.sin(eta[:, 1]), np.cos(eta[:, 1])
+    r = np.zeros((n, 3, 3))
+    r[:, 0, 0] = 1.0
+    r[:, 0, 2] = -st
+    r[:, 1, 1], r[:, 1, 2] = cf, sf * ct
+    r[:, 2, 1], r[:, 2, 2] = -sf, cf * ct
+    r_phi = np.zeros((n, 3, 3))
+    r_phi[:, 1, 1], r_phi[:, 1, 2] = -sf, cf * ct
+    r_phi[:, 2, 1], r_phi[:, 2, 2] = -cf, -sf * ct
+    r_theta = np.zeros((n, 3, 3))
+    r_theta[:, 0, 2], r_theta[:, 1, 2], r_theta[:, 2, 2] = -ct, -sf * st, -cf * st
+    ir = inertia[:, :, None] * r
+    jm = np.einsum("nki,nkj->nij", r, ir)
+    a_phi = np.einsum("nki,nkj->nij", r_phi, ir)
+    a_theta = np.einsum("nki,nkj->nij", r_theta, ir)
+    dj_phi = a_phi + a_phi.transpose(0, 2, 1)
+    dj_theta = a_theta + a_theta.transpose(0, 2, 1)
+    jdot = dj_phi * eta_dot[:, 0, None, None] + dj_theta * eta_dot[:, 1, None, None]
+    g0 = np.einsum("nij,nj->ni", dj_phi, eta_dot)
+    g1 = np.einsum("nij,nj->ni", dj_theta, eta_dot)
+    second = np.zeros((n, 3, 3))
+    second[:, :, 0], second[:, :, 1] = g0, g1
+    third = np.zeros((n, 3, 3))
+    third[:, 0, :], third[:, 1, :] = g0, g1
+    return jm, 0.5 * (jdot + second - third)
+
+
 def coriolis(eta: np.ndarray, eta_dot: np.ndarray, inertia: np.ndarray) -> np.ndarray:
     """The Christoffel Coriolis matrix C(eta, eta_dot), shape (3, 3); see `inertia_and_coriolis`."""
     return inertia_and_coriolis(eta, eta_dot, inertia)[1]

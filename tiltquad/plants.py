@@ -144,9 +144,14 @@ class PaperPlant:
         R1^T (tau_b + tau_f^b) (the tests check it against `frames.inertia_and_coriolis`), in
         scalar arithmetic because RK4 calls it four times a step.
         """
-        _, _, _, vx, vy, vz, phi, theta, psi, dphi, dtheta, dpsi = x.tolist()
-        ux, uy, uz = wrench.force.tolist()
-        tx, ty, tz = wrench.torque.tolist()
+        return np.array(
+            self._rhs(t, list(x), tuple(wrench.force.tolist()), tuple(wrench.torque.tolist()))
+        )
+
+    def _rhs(self, t: float, x: list[float], force: tuple, torque: tuple) -> list[float]:
+        _, _, _, vx, vy, vz, phi, theta, psi, dphi, dtheta, dpsi = x
+        ux, uy, uz = force
+        tx, ty, tz = torque
         sin, cos = math.sin, math.cos
         sf, cf, st, ct, sp, cp = sin(phi), cos(phi), sin(theta), cos(theta), sin(psi), cos(psi)
         ix, iy, iz = (
@@ -171,7 +176,7 @@ class PaperPlant:
         fy = ct * sp * ux + (cf * cp + sf * st * sp) * uy + (-sf * cp + cf * st * sp) * uz
         fz = -st * ux + sf * ct * uy + cf * ct * uz
         m = self._mass
-        return np.array([
+        return [
             vx, vy, vz,
             (fx - dx * abs(vx) * vx) / m + self._g[0],
             (fy - dy * abs(vy) * vy) / m + self._g[1],
@@ -180,42 +185,56 @@ class PaperPlant:
             b0 + sf * tt * b1 + cf * tt * b2,
             cf * b1 - sf * b2,
             (sf * b1 + cf * b2) / ct,
-        ])
+        ]
 
     def step(self, command: Wrench) -> State:
         """Hold the body wrench ``command`` over one control period; returns the new state."""
         h = self.dt / self.substeps
-        x, t = self.x, self.t
+        x, t, rhs = self.x.tolist(), self.t, self._rhs
+        u, tau = tuple(command.force.tolist()), tuple(command.torque.tolist())
         for _ in range(self.substeps):
-            k1 = self.derivative(t, x, command)
-            k2 = self.derivative(t + h / 2, x + h / 2 * k1, command)
-            k3 = self.derivative(t + h / 2, x + h / 2 * k2, command)
-            k4 = self.derivative(t + h, x + h * k3, command)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            k1 = rhs(t, x, u, tau)
+            k2 = rhs(t + h / 2, [a + h / 2 * b for a, b in zip(x, k1)], u, tau)
+            k3 = rhs(t + h / 2, [a + h / 2 * b for a, b in zip(x, k2)], u, tau)
+            k4 = rhs(t + h, [a + h * b for a, b in zip(x, k3)], u, tau)
+            x = [a + h / 6 * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
             t += h
         self._steps += 1
-        self.x, self.t = x, self._steps * self.dt
+        self.x, self.t = np.array(x), self._steps * self.dt
         return self.state
 
 
 def true_f13(
-    state: State, alpha1: np.ndarray, alpha1_dot: np.ndarray, params: VehicleParams,
-    uncertainty: Uncertainty,
+    t: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray, alpha1: np.ndarray,
+    alpha1_dot: np.ndarray, params: VehicleParams, uncertainty: Uncertainty,
 ) -> np.ndarray:
-    """The true F13 = tau_f - C(eta, eta_dot) alpha1 - J(eta) alpha1_dot of eq. (23), with
-    the true inertia and damping at state.t and the generalised damping R1^T tau_f^b
-    (Open point 3) and the Christoffel C (Open point 1); (3,), N m."""
-    inertia = uncertainty.inertia(state.t, params.inertia)
-    jm, c = frames.inertia_and_coriolis(state.eta, state.eta_dot, inertia)
-    tau_f = frames.r1(state.eta).T @ damping_torque(
-        state.omega_b, uncertainty.rot_damping(state.t)
-    )
-    return tau_f - c @ alpha1 - jm @ alpha1_dot
+    """The true F13 = tau_f - C(eta, eta_dot) alpha1 - J(eta) alpha1_dot of eq. (23) for N
+    samples (t (N,), the others (N, 3)), with the true inertia and damping at each t, the
+    generalised damping R1^T tau_f^b (Open point 3) and the Christoffel C (Open point 1);
+    (N, 3), N m."""
+    inertia = uncertainty.inertia(t, params.inertia)
+    jm, c = frames.inertia_and_coriolis_batch(eta, eta_dot, inertia)
+    sf, cf = np.sin(eta[:, 0]), np.cos(eta[:, 0])
+    st, ct = np.sin(eta[:, 1]), np.cos(eta[:, 1])
+    # omega_b = R1 eta_dot and R1^T tau, eq. (2), row by row.
+    p = eta_dot[:, 0] - st * eta_dot[:, 2]
+    q = cf * eta_dot[:, 1] + sf * ct * eta_dot[:, 2]
+    r = -sf * eta_dot[:, 1] + cf * ct * eta_dot[:, 2]
+    tb = damping_torque(np.stack([p, q, r], axis=1), uncertainty.rot_damping(t))
+    tau_f = np.stack([
+        tb[:, 0],
+        cf * tb[:, 1] - sf * tb[:, 2],
+        -st * tb[:, 0] + sf * ct * tb[:, 1] + cf * ct * tb[:, 2],
+    ], axis=1)
+    return (tau_f - np.einsum("nij,nj->ni", c, alpha1)
+            - np.einsum("nij,nj->ni", jm, alpha1_dot))
 
 
 def true_f2(
-    state: State, alpha2_dot: np.ndarray, params: VehicleParams, uncertainty: Uncertainty
+    t: np.ndarray, xi_dot: np.ndarray, alpha2_dot: np.ndarray, params: VehicleParams,
+    uncertainty: Uncertainty,
 ) -> np.ndarray:
-    """The true F2 = F_f / m_v - alpha2_dot of eq. (43) at state.t; (3,), m/s^2."""
-    d = uncertainty.trans_damping(state.t)
-    return damping_force(state.xi_dot, d) / params.mass - alpha2_dot
+    """The true F2 = F_f / m_v - alpha2_dot of eq. (43) for N samples (t (N,), the others
+    (N, 3)); (N, 3), m/s^2."""
+    d = uncertainty.trans_damping(t)
+    return damping_force(xi_dot, d) / params.mass - alpha2_dot

@@ -104,3 +104,54 @@ class RBFNetwork:
         xn = (np.asarray(x, dtype=float) - self._mid) * self._inv_half
         d2 = np.sum((xn[None, :] - self.centres) ** 2, axis=1)
         return np.exp(-d2 / self.widths**2)
+
+
+class RBFBank:
+    """Several RBF networks evaluated together on slices of one input vector: network k sees
+    ``v[indices[k]]``. The result is the concatenation [S_1(v[i_1]); ...; S_K(v[i_K])].
+
+    One matrix-vector product and one exp for all of them (the rotational S11, S12, S13 of
+    eq. (24) are 1536 nodes in all): |x - mu|^2 / sigma^2 is expanded as
+    (|x|^2 - 2 mu.x + |mu|^2) / sigma^2 with the block norms |x_k|^2 as extra inputs.
+
+    Args:
+        networks: the networks, in output order.
+        indices: for each network, the positions of its inputs in v (length d_k each).
+    """
+
+    def __init__(self, networks: list[RBFNetwork], indices: list[list[int]]) -> None:
+        if len(networks) != len(indices):
+            raise ValueError("RBFBank needs one index list per network")
+        for k, (net, idx) in enumerate(zip(networks, indices)):
+            if len(idx) != net.input_dim:
+                raise ValueError(
+                    f"network {k} has {net.input_dim} inputs but {len(idx)} indices were given"
+                )
+        self.networks = list(networks)
+        self._idx = np.concatenate([np.asarray(i, dtype=int) for i in indices])
+        self._mid = np.concatenate([n._mid for n in networks])
+        self._inv_half = np.concatenate([n._inv_half for n in networks])
+        dims = [n.input_dim for n in networks]
+        self._starts = np.cumsum([0] + dims[:-1])
+        total_in, total_out, nk = sum(dims), sum(n.size for n in networks), len(networks)
+        a = np.zeros((total_out, total_in + nk))
+        row = col = 0
+        for k, net in enumerate(networks):
+            a[row:row + net.size, col:col + net.input_dim] = net._a
+            a[row:row + net.size, total_in + k] = -net._inv_s2
+            row += net.size
+            col += net.input_dim
+        self._a = a
+        self._b = np.concatenate([n._b for n in networks])
+        self.sizes = [n.size for n in networks]
+
+    @property
+    def size(self) -> int:
+        """Total number of nodes."""
+        return self._b.size
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        """The stacked regressor for one input vector v, shape (sum m_k,)."""
+        xn = (v[self._idx] - self._mid) * self._inv_half
+        sq = np.add.reduceat(xn * xn, self._starts)
+        return np.exp(self._a @ np.concatenate([xn, sq]) + self._b)

@@ -26,16 +26,20 @@ STATUSES = ("completed", "diverged", "singularity", "floor")
 SINGULARITY_MARGIN = 0.05
 #: A tracking error beyond this (rad or m) stops the run with status 'diverged'.
 RUNAWAY_ERROR = 100.0
-#: P1/P2 excitation (lambda_min, rank) is sampled every this many control steps.
-EXCITATION_EVERY = 10
+#: P1/P2 excitation (lambda_min, rank) is sampled every this many control steps (the dense
+#: P2 needs a full eigendecomposition, about 1 ms).
+EXCITATION_EVERY = 100
 
 
 @dataclass
 class FlightLog:
     """Everything one flight recorded, one row per control step (N rows, t = k dt).
 
-    Arrays of shape (N, 3) unless noted: eta, eta_d (rad); xi, xi_d (m); force (N, body),
-    torque (N m, body); f13_hat, f13_true (N m); f2_hat, f2_true (m/s^2). Shape (N,): t (s),
+    Arrays of shape (N, 3) unless noted: eta, eta_d (rad), eta_dot (rad/s); xi, xi_d (m),
+    xi_dot (m/s); force (N, body), torque (N m, body); alpha1 (rad/s), alpha1_dot (rad/s^2),
+    alpha2_dot (m/s^2) of the controller; f13_hat, f13_true (N m); f2_hat, f2_true (m/s^2),
+    the true values evaluated after the flight from the plant's true parameters. Shape (N,):
+    t (s),
     w_c_norm, w_b_norm, l1_norm, l2_norm. Excitation samples every `EXCITATION_EVERY` steps:
     exc_t (s), p1_lambda_min, p1_rank, p2_lambda_min, p2_rank (NaN / -1 for ANC, which has
     no P).
@@ -48,8 +52,13 @@ class FlightLog:
     t: np.ndarray
     eta: np.ndarray
     eta_d: np.ndarray
+    eta_dot: np.ndarray
     xi: np.ndarray
     xi_d: np.ndarray
+    xi_dot: np.ndarray
+    alpha1: np.ndarray
+    alpha1_dot: np.ndarray
+    alpha2_dot: np.ndarray
     force: np.ndarray
     torque: np.ndarray
     f13_hat: np.ndarray
@@ -116,10 +125,15 @@ def simulate(
     dt = plant.dt
     steps = int(round(duration / dt))
     n = steps + 1
+    ne = n // EXCITATION_EVERY + 1
+    vec3 = ("eta", "eta_d", "eta_dot", "xi", "xi_d", "xi_dot", "alpha1", "alpha1_dot",
+            "alpha2_dot", "force", "torque", "f13_hat", "f13_true", "f2_hat", "f2_true")
     log = FlightLog(
-        controller.name, plant_name, seed, dt, np.arange(n) * dt,
-        *(_alloc(n) for _ in range(10)), *(_alloc(n, None) for _ in range(4)),
-        *(np.full(n // EXCITATION_EVERY + 1, np.nan) for _ in range(5)),
+        controller=controller.name, plant=plant_name, seed=seed, dt=dt, t=np.arange(n) * dt,
+        **{name: _alloc(n) for name in vec3},
+        **{name: _alloc(n, None) for name in ("w_c_norm", "w_b_norm", "l1_norm", "l2_norm")},
+        exc_t=np.full(ne, np.nan), p1_lambda_min=np.full(ne, np.nan),
+        p1_rank=np.full(ne, -1), p2_lambda_min=np.full(ne, np.nan), p2_rank=np.full(ne, -1),
     )
     params, unc = plant.params, plant.uncertainty
     rot, tra = controller.rotational, controller.translational
@@ -134,19 +148,22 @@ def simulate(
             r, tr = out.rotational, out.translational
             log.eta[k] = state.eta
             log.eta_d[k] = state.eta - r.error
+            log.eta_dot[k] = state.eta_dot
             log.xi[k] = state.xi
             log.xi_d[k] = state.xi - tr.error
+            log.xi_dot[k] = state.xi_dot
+            log.alpha1[k] = r.alpha
+            log.alpha1_dot[k] = r.alpha_dot
+            log.alpha2_dot[k] = tr.alpha_dot
             log.force[k] = out.wrench.force
             log.torque[k] = out.wrench.torque
             log.f13_hat[k] = r.estimate
-            log.f13_true[k] = true_f13(state, r.alpha, r.alpha_dot, params, unc)
             log.f2_hat[k] = tr.estimate
-            log.f2_true[k] = true_f2(state, tr.alpha_dot, params, unc)
             if has_p:
                 log.w_c_norm[k] = rot.scheme.weight_norm()
                 log.w_b_norm[k] = tra.scheme.weight_norm()
-                log.l1_norm[k] = np.linalg.norm(rot.scheme.leak)
-                log.l2_norm[k] = np.linalg.norm(tra.scheme.leak)
+                log.l1_norm[k] = math.sqrt(float(rot.scheme.leak_norms @ rot.scheme.leak_norms))
+                log.l2_norm[k] = math.sqrt(float(tra.scheme.leak_norms @ tra.scheme.leak_norms))
                 if k % EXCITATION_EVERY == 0:
                     j = k // EXCITATION_EVERY
                     e1, e2 = rot.excitation(), tra.excitation()
@@ -162,10 +179,13 @@ def simulate(
             state = plant.step(out.wrench)
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1)
-    log.wall_s = time.perf_counter() - start
-    log.status, log.message = status, message
     if k < steps:
         _truncate_log(log, k + 1)
+    log.f13_true[:] = true_f13(log.t, log.eta, log.eta_dot, log.alpha1, log.alpha1_dot,
+                               params, unc)
+    log.f2_true[:] = true_f2(log.t, log.xi_dot, log.alpha2_dot, params, unc)
+    log.wall_s = time.perf_counter() - start
+    log.status, log.message = status, message
     return log
 
 

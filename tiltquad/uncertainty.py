@@ -30,8 +30,9 @@ class Sinusoids:
     omega: Vec3 = (0.0, 0.0, 0.0)
     phase: Vec3 = (0.0, 0.0, 0.0)
 
-    def __call__(self, t: float) -> np.ndarray:
-        """The three values at time t (s), shape (3,)."""
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """The three values at time t (s): shape (3,) for a scalar t, (N, 3) for t of (N,)."""
+        t = np.asarray(t, dtype=float)[..., None]
         return np.asarray(self.mean) + np.asarray(self.amplitude) * np.sin(
             np.asarray(self.omega) * t + np.asarray(self.phase)
         )
@@ -65,8 +66,9 @@ class Uncertainty:
         )
     )
 
-    def inertia(self, t: float, nominal: np.ndarray) -> np.ndarray:
-        """True principal inertia at time t given the nominal one (3,), kg m^2."""
+    def inertia(self, t: float | np.ndarray, nominal: np.ndarray) -> np.ndarray:
+        """True principal inertia at time t (scalar or (N,)) given the nominal one (3,):
+        (3,) or (N, 3), kg m^2."""
         return nominal + self.inertia_variation(t)
 
     @classmethod

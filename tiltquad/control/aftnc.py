@@ -22,7 +22,7 @@ from ..estimation import EstimationErrorScheme, Excitation, FirstOrderFilter
 from ..state import VehicleParams
 from ..trajectories import RefSample
 from .base import _Subsystem, gravity_term, torque_from_generalised
-from .common import SubsystemOutput, rotational_networks, translational_network
+from .common import SubsystemOutput, rotational_bank, translational_network
 from .gains import RotationalGains, TranslationalGains
 
 #: Regularisation of P^T L / |L| (Open point 5), in the units of |L|.
@@ -44,8 +44,13 @@ class RotationalAFTNC(_Subsystem):
         fast: bool = True,
     ) -> None:
         gains = gains if gains is not None else RotationalGains()
-        self.nets = rotational_networks(gains.nodes, seed)
+        self.bank = rotational_bank(gains.nodes, seed)
         self.fast = fast
+        m, ell = gains.nodes, gains.ell
+        # S1f = [(S11 - S11f)/l1; S12f; -S13f] = c_s * S + c_f * Sf, blockwise (25), (27).
+        self._c_s = np.concatenate([np.full(m, 1.0 / ell), np.zeros(2 * m)])
+        self._c_f = np.concatenate([np.full(m, -1.0 / ell), np.ones(m), -np.ones(m)])
+        self._s11_mask = np.concatenate([np.ones(m), np.zeros(2 * m)])
         super().__init__(gains, dt)
 
     def reset(self) -> None:
@@ -54,41 +59,37 @@ class RotationalAFTNC(_Subsystem):
         # W_hat_1 = [W_c1, W_c2, W_c3] (3 m1 x 3) lives in the scheme, rows [W11; W12; W13].
         self.scheme = EstimationErrorScheme(3 * m, self.gains.delta, self.dt, fast=self.fast)
         self._s13 = slice(2 * m, 3 * m)
-        self._prev: tuple | None = None  # (S11, S12, S13, tau, tau_b) of the last step
+        self._prev: tuple | None = None  # (S1, tau, tau_b) of the last step
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
         """One control step from the measured eta, eta_dot (rad, rad/s) and eta_d; returns
         the body torque tau_b and the step's signals."""
-        g, m, ell = self.gains, self.gains.nodes, self.gains.ell
+        g, ell = self.gains, self.gains.ell
         z1, z2, alpha, alpha_dot = self._errors(eta, eta_dot, ref)
-        ang = eta[:2]
-        s11 = self.nets[0](np.concatenate([ang, z2]))
-        s12 = self.nets[1](np.concatenate([ang, eta_dot, z2]))
-        s13 = self.nets[2](np.concatenate([ang, eta_dot, alpha, alpha_dot]))
+        s1 = self.bank(np.array(eta.tolist()[:2] + eta_dot.tolist() + z2 + alpha + alpha_dot))
         r1 = frames.r1(eta)
         if self._prev is None:
-            self._f11 = FirstOrderFilter(ell, self.dt, s11)  # Open point 6
-            self._f12 = FirstOrderFilter(ell, self.dt, np.zeros(m))
-            self._f13 = FirstOrderFilter(ell, self.dt, np.zeros(m))
+            # S11f starts at S11(z(0)) (Open point 6); S12f, S13f and tau^fl at 0.
+            self._fs = FirstOrderFilter(ell, self.dt, s1 * self._s11_mask)
             self._ftau = FirstOrderFilter(ell, self.dt, np.zeros(3))
         else:
-            p11, p12, p13, tau_prev, tau_b_prev = self._prev
-            self._f11.step(p11, s11)
-            self._f12.step(p12, s12)
-            self._f13.step(p13, s13)
+            s1_prev, tau_prev, tau_b_prev = self._prev
+            self._fs.step(s1_prev, s1)
             # tau_b is held over the step; the generalised tau = R1^T tau_b moves with eta.
             self._ftau.step(tau_prev, r1.T @ tau_b_prev)
-        s1f = np.concatenate([(s11 - self._f11.x) / ell, self._f12.x, -self._f13.x])
-        self.scheme.update(s1f, self._ftau.x)
+        self.scheme.update(self._c_s * s1 + self._c_f * self._fs.x, self._ftau.x)
         # Adaptive law (30): dW_ci = Gamma (S1bar z2i - c P^T L_i / |L_i|), S1bar = [0; 0; S13];
         # the estimate W_hat^T S1bar of F13 uses the weights before the step.
+        z2a = np.array(z2)
         f13_hat = self.scheme.estimate_then_adapt(
-            s13, z2, self.dt * g.gamma, g.c, L_EPS, self._s13
+            s1[self._s13], z2a, self.dt * g.gamma, g.c, L_EPS, self._s13
         )
-        tau = self._finite_time_terms(z2) - z1 - self.chi - f13_hat
+        ft = self._finite_time_terms(z2)
+        tau = np.array([ft[i] - z1[i] - self._chi[i] for i in range(3)]) - f13_hat
         tau_b = torque_from_generalised(eta, tau)
-        self._prev = (s11, s12, s13, tau, tau_b)
-        return SubsystemOutput(tau_b, tau, f13_hat, z1, z2, alpha, alpha_dot)
+        self._prev = (s1, tau, tau_b)
+        return SubsystemOutput(tau_b, tau, f13_hat, np.array(z1), z2a, np.array(alpha),
+                               np.array(alpha_dot))
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P1."""
@@ -103,7 +104,7 @@ class TranslationalAFTNC(_Subsystem):
         gains: Table 2 by default.
         dt: control period, s.
         seed: seeds the RBF centres.
-        fast: low-rank P2 (True) or the dense oracle (False).
+        fast: low-rank P2 when it pays (it does not at m2 = 125: dense) or the dense oracle.
     """
 
     def __init__(
@@ -130,25 +131,28 @@ class TranslationalAFTNC(_Subsystem):
         returns the body force u and the step's signals."""
         g, ell, mass = self.gains, self.gains.ell, self.params.mass
         e1, e2, alpha, alpha_dot = self._errors(xi, xi_dot, ref)
-        s2 = self.net(np.concatenate([np.abs(xi_dot) * xi_dot, alpha_dot]))
+        e2a = np.array(e2)
+        s2 = self.net(np.array([abs(v) * v for v in xi_dot.tolist()] + alpha_dot))
         r_e2b = frames.rot_e2b(eta)
         if self._prev is None:
             self._fs = FirstOrderFilter(ell, self.dt, np.zeros(g.nodes))
-            self._fe = FirstOrderFilter(ell, self.dt, e2)  # Open point 6
+            self._fe = FirstOrderFilter(ell, self.dt, e2a)  # e2f(0) = e2(0), Open point 6
             self._ff = FirstOrderFilter(ell, self.dt, np.zeros(3))
         else:
             s2_prev, e2_prev, f2_start, u_prev = self._prev
             self._fs.step(s2_prev, s2)
-            self._fe.step(e2_prev, e2)
+            self._fe.step(e2_prev, e2a)
             # f2 = (R_E2B^T u + F_g)/m_v with u held: its end value uses the new attitude.
             self._ff.step(f2_start, r_e2b.T @ u_prev / mass + self._g)
-        target = (e2 - self._fe.x) / ell - self._ff.x
+        target = (e2a - self._fe.x) / ell - self._ff.x
         self.scheme.update(self._fs.x, target)
-        f2_hat = self.scheme.estimate_then_adapt(s2, e2, self.dt * g.gamma, g.c, L_EPS)
-        v = self._finite_time_terms(e2) - e1 - self.chi - self._g - f2_hat
+        f2_hat = self.scheme.estimate_then_adapt(s2, e2a, self.dt * g.gamma, g.c, L_EPS)
+        ft = self._finite_time_terms(e2)
+        v = np.array([ft[i] - e1[i] - self._chi[i] for i in range(3)]) - self._g - f2_hat
         u = mass * (r_e2b @ v)
-        self._prev = (s2, e2, v + self._g, u)
-        return SubsystemOutput(u, u, f2_hat, e1, e2, alpha, alpha_dot)
+        self._prev = (s2, e2a, v + self._g, u)
+        return SubsystemOutput(u, u, f2_hat, np.array(e1), e2a, np.array(alpha),
+                               np.array(alpha_dot))
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P2."""

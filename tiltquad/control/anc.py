@@ -37,14 +37,16 @@ class RotationalANC(_Subsystem):
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
         """One control step; see `RotationalAFTNC.update`."""
-        g = self.gains
+        g, k3 = self.gains, self._k["k3"]
         z1, z2, alpha, alpha_dot = self._errors(eta, eta_dot, ref)
-        s13 = self.net13(np.concatenate([eta[:2], eta_dot, alpha, alpha_dot]))
+        s13 = self.net13(np.array(eta.tolist()[:2] + eta_dot.tolist() + alpha + alpha_dot))
+        z2a = np.array(z2)
         f13_hat = self.w13.T @ s13
-        tau = -self._k["k3"] * z2 - z1 - f13_hat
-        self.w13 += (self.dt * g.gamma) * (s13[:, None] * z2 - g.c * self.w13)
+        tau = np.array([-k3[i] * z2[i] - z1[i] for i in range(3)]) - f13_hat
+        self.w13 += (self.dt * g.gamma) * (s13[:, None] * z2a - g.c * self.w13)
         tau_b = torque_from_generalised(eta, tau)
-        return SubsystemOutput(tau_b, tau, f13_hat, z1, z2, alpha, alpha_dot)
+        return SubsystemOutput(tau_b, tau, f13_hat, np.array(z1), z2a, np.array(alpha),
+                               np.array(alpha_dot))
 
 
 class TranslationalANC(_Subsystem):
@@ -71,11 +73,13 @@ class TranslationalANC(_Subsystem):
         self, xi: np.ndarray, xi_dot: np.ndarray, eta: np.ndarray, ref: RefSample
     ) -> SubsystemOutput:
         """One control step; see `TranslationalAFTNC.update`."""
-        g = self.gains
+        g, k3 = self.gains, self._k["k3"]
         e1, e2, alpha, alpha_dot = self._errors(xi, xi_dot, ref)
-        s2 = self.net(np.concatenate([np.abs(xi_dot) * xi_dot, alpha_dot]))
+        s2 = self.net(np.array([abs(v) * v for v in xi_dot.tolist()] + alpha_dot))
+        e2a = np.array(e2)
         f2_hat = self.w.T @ s2
-        v = -self._k["k3"] * e2 - e1 - self._g - f2_hat
+        v = np.array([-k3[i] * e2[i] - e1[i] for i in range(3)]) - self._g - f2_hat
         u = self.params.mass * (frames.rot_e2b(eta) @ v)
-        self.w += (self.dt * g.gamma) * (s2[:, None] * e2 - g.c * self.w)
-        return SubsystemOutput(u, u, f2_hat, e1, e2, alpha, alpha_dot)
+        self.w += (self.dt * g.gamma) * (s2[:, None] * e2a - g.c * self.w)
+        return SubsystemOutput(u, u, f2_hat, np.array(e1), e2a, np.array(alpha),
+                               np.array(alpha_dot))

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rbf import RBFNetwork
+from ..rbf import RBFBank, RBFNetwork
 from ..state import Wrench
 
 #: Floor on |z| in the derivative of sig^k(z) for k < 1 (Open point 4).
@@ -50,6 +50,21 @@ def _box(*ranges: tuple[float, float], repeat: tuple[int, ...]) -> tuple[np.ndar
     lo = np.concatenate([np.full(n, r[0]) for r, n in zip(ranges, repeat)])
     hi = np.concatenate([np.full(n, r[1]) for r, n in zip(ranges, repeat)])
     return lo, hi
+
+
+#: Positions of each rotational network's inputs in the vector
+#: v = [phi, theta, eta_dot (3), z2 (3), alpha1 (3), alpha1_dot (3)] (14 entries).
+ROTATIONAL_INPUTS = (
+    [0, 1, 5, 6, 7],
+    [0, 1, 2, 3, 4, 5, 6, 7],
+    [0, 1, 2, 3, 4, 8, 9, 10, 11, 12, 13],
+)
+
+
+def rotational_bank(nodes: int, seed: int = 0) -> RBFBank:
+    """S11, S12, S13 of (24) stacked as in S1 of (25), evaluated on the vector
+    v of `ROTATIONAL_INPUTS`; shape (3 m1,)."""
+    return RBFBank(list(rotational_networks(nodes, seed)), list(ROTATIONAL_INPUTS))
 
 
 def rotational_networks(nodes: int, seed: int = 0) -> tuple[RBFNetwork, RBFNetwork, RBFNetwork]:
@@ -76,29 +91,6 @@ def translational_network(nodes: int, seed: int = 0) -> RBFNetwork:
 def sig(x: np.ndarray, k: float) -> np.ndarray:
     """Signed power sig^k(x) = |x|^k sgn(x), element-wise."""
     return np.abs(x) ** k * np.sign(x)
-
-
-def virtual_control(
-    err: np.ndarray,
-    err_dot: np.ndarray,
-    ref_vel: np.ndarray,
-    ref_acc: np.ndarray,
-    k1: np.ndarray,
-    k2: np.ndarray | None,
-    power: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """alpha = ref_vel - k1 err - k2 sig^power(err) and its exact derivative, each (3,).
-
-    Eq. (19) / (42) for AFTNC; with ``k2=None`` the ANC form alpha = ref_vel - k1 err of
-    (49) / (50).
-    """
-    alpha = ref_vel - k1 * err
-    alpha_dot = ref_acc - k1 * err_dot
-    if k2 is not None:
-        a = np.maximum(np.abs(err), SIG_FLOOR)
-        alpha = alpha - k2 * (a**power * np.sign(err))
-        alpha_dot = alpha_dot - k2 * (power * a ** (power - 1.0) * err_dot)
-    return alpha, alpha_dot
 
 
 @dataclass(frozen=True)

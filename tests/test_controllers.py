@@ -1,0 +1,95 @@
+"""AFTNC (Sect. 3.3-3.4) and ANC ((49), (50)): gains, first-step outputs, closed loop."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tiltquad import frames
+from tiltquad.control import (
+    RotationalGains, TranslationalGains, make_controller,
+)
+from tiltquad.plants import PaperPlant
+from tiltquad.state import State, VehicleParams
+from tiltquad.trajectories import PAPER_REFERENCE, Constant, Reference
+from tiltquad.uncertainty import Uncertainty
+
+PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))
+
+
+def test_defaults_are_tables_1_and_2():
+    r, t = RotationalGains(), TranslationalGains()
+    assert (r.k1, r.k2, r.k3, r.k4, r.k5, r.k6) == ((0.6,) * 3, (1.6,) * 3, (0.4,) * 3,
+                                                    (1.6,) * 3, (0.4,) * 3, (2.0,) * 3)
+    assert (r.c, r.gamma, r.ell, r.delta, r.nodes) == (0.1, 0.4, 0.01, 100.0, 512)
+    assert r.beta == pytest.approx(99 / 101)
+    assert (t.k1, t.k2, t.k3, t.k4, t.k5, t.k6) == ((2.1,) * 3, (3.0,) * 3, (1.4,) * 3,
+                                                    (3.0,) * 3, (1.4,) * 3, (3.0,) * 3)
+    assert (t.c, t.gamma, t.ell, t.delta, t.nodes) == (0.01, 0.1, 0.01, 100.0, 125)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.c = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("beta", 1.0, "beta must be in"), ("beta", 0.0, "beta must be in"),
+    ("k3", (0.4, -1.0, 0.4), "k3 must be 3 positive"), ("gamma", 0.0, "gamma must be positive"),
+    ("nodes", 1, "nodes must be an integer >= 2"), ("delta", float("nan"), "delta must be"),
+])
+def test_bad_gains_are_rejected_with_their_name(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        RotationalGains(**{field: value})
+
+
+@pytest.mark.parametrize("name", ["aftnc", "anc"])
+def test_at_rest_on_the_reference_the_output_is_hover(name):
+    ctrl = make_controller(name, PARAMS)
+    ref = Reference(attitude=Constant((0.0, 0.0, 0.0)), position=Constant((0.0, 0.0, 0.0)))
+    z = np.zeros(3)
+    out = ctrl.update(State(0.0, z, z, z, z, z), ref)
+    np.testing.assert_allclose(out.wrench.force, [0, 0, PARAMS.mass * 9.81], rtol=1e-12)
+    np.testing.assert_allclose(out.wrench.torque, 0, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["aftnc", "anc"])
+def test_generalised_torque_is_r1_transpose_body_torque(name):
+    ctrl = make_controller(name, PARAMS)
+    eta = np.array([0.3, -0.6, 0.2])
+    s = State(0.0, np.zeros(3), np.zeros(3), eta, np.array([0.1, 0.2, -0.3]),
+              frames.r1(eta) @ np.array([0.1, 0.2, -0.3]))
+    out = ctrl.update(s, PAPER_REFERENCE)
+    np.testing.assert_allclose(frames.r1(eta).T @ out.rotational.command,
+                               out.rotational.generalised, rtol=1e-12)
+    # Body force u = m R_E2B v, so R_E2B^T u / m is the world-frame virtual input.
+    assert np.linalg.norm(out.wrench.force) > 0
+
+
+def test_first_step_filters_start_as_documented():
+    # Open point 6: S11f(0) = S11(z(0)) makes the filtered S11 derivative 0 at t = 0, and
+    # every other filter starts at 0, so P1(0) stays 0; e2f(0) = e2(0) likewise for Q2.
+    ctrl = make_controller("aftnc", PARAMS)
+    z = np.zeros(3)
+    ctrl.update(State(0.0, z, z, z, z, z), PAPER_REFERENCE)
+    assert ctrl.rotational.scheme.excitation().lambda_max == 0.0
+    assert np.all(ctrl.rotational.scheme.leak == 0)
+    assert np.all(ctrl.translational.scheme.leak == 0)
+
+
+@pytest.mark.parametrize("name", ["aftnc", "anc"])
+def test_closed_loop_converges_on_the_paper_plant(name):
+    plant = PaperPlant(PARAMS, Uncertainty())
+    ctrl = make_controller(name, PARAMS)
+    s = plant.state
+    errs = []
+    for _ in range(3000):
+        out = ctrl.update(s, PAPER_REFERENCE)
+        errs.append(np.concatenate([out.rotational.error, out.translational.error]))
+        s = plant.step(out.wrench)
+    errs = np.abs(np.array(errs))
+    assert errs[0].max() > 1.0  # starts 1.5 rad / 1.3 m away
+    limit = 0.1 if name == "aftnc" else 0.6
+    assert errs[2500:].max() < limit, errs[2500:].max(axis=0)
+
+
+def test_unknown_controller_is_rejected():
+    with pytest.raises(ValueError, match="unknown controller 'pid'"):
+        make_controller("pid", PARAMS)

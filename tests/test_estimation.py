@@ -1,0 +1,108 @@
+"""The estimation-error-based scheme of Sect. 3.2: filters, P/Q/L against their closed forms,
+and the fast (low-rank) scheme against the dense oracle on a real closed-loop run."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltquad.control import make_controller
+from tiltquad.estimation import DenseScheme, FirstOrderFilter, LowRankScheme
+from tiltquad.plants import PaperPlant
+from tiltquad.state import VehicleParams
+from tiltquad.trajectories import PAPER_REFERENCE
+
+PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))
+
+
+def test_filter_is_exact_for_linear_input():
+    ell, dt = 0.01, 1e-3
+    f = FirstOrderFilter(ell, dt, np.array([0.3]))
+    # u(t) = 2 + 5 t, x(0) = 0.3: x(t) = 2 + 5 t - 5 ell + (0.3 - 2 + 5 ell) exp(-t / ell).
+    for k in range(200):
+        f.step(np.array([2 + 5 * k * dt]), np.array([2 + 5 * (k + 1) * dt]))
+    t = 200 * dt
+    exact = 2 + 5 * t - 5 * ell + (0.3 - 2 + 5 * ell) * math.exp(-t / ell)
+    assert f.x[0] == pytest.approx(exact, rel=1e-12)
+
+
+@pytest.mark.parametrize("cls", [DenseScheme, LowRankScheme])
+def test_p_and_q_match_the_integral_for_constant_regressor(cls):
+    # P(t) = int_0^t e^{-delta (t - r)} s s^T dr = (1 - e^{-delta t}) / delta s s^T, same for Q.
+    delta, dt, h = 100.0, 1e-3, 300
+    rng = np.random.default_rng(0)
+    s, y = rng.normal(size=h), rng.normal(size=3)
+    scheme = cls(h, delta, dt)
+    for _ in range(50):
+        leak = scheme.update(s, y)
+    factor = (1 - math.exp(-delta * 50 * dt)) / delta
+    np.testing.assert_allclose(scheme.dense_p(), factor * np.outer(s, s), rtol=1e-12,
+                               atol=1e-15)
+    np.testing.assert_allclose(leak, -factor * np.outer(s, y), rtol=1e-12, atol=1e-15)
+    exc = scheme.excitation()
+    assert exc.rank == 1 and exc.lambda_min == 0.0
+    assert exc.lambda_max == pytest.approx(factor * s @ s, rel=1e-12)
+
+
+def _record_run(steps: int):
+    """Fly AFTNC with the fast scheme on the paper plant and record every call the
+    rotational scheme receives."""
+    plant = PaperPlant(PARAMS)
+    ctrl = make_controller("aftnc", PARAMS, dt=plant.dt)
+    scheme = ctrl.rotational.scheme
+    calls = []
+    update, adapt = scheme.update, scheme.estimate_then_adapt
+
+    def rec_update(s_f, y):
+        calls.append(("update", s_f.copy(), y.copy()))
+        return update(s_f, y)
+
+    def rec_adapt(s_bar, e, gain, c, eps, block=None):
+        calls.append(("adapt", s_bar.copy(), e.copy(), gain, c, eps, block))
+        return adapt(s_bar, e, gain, c, eps, block)
+
+    scheme.update, scheme.estimate_then_adapt = rec_update, rec_adapt
+    state = plant.state
+    for _ in range(steps):
+        state = plant.step(ctrl.update(state, PAPER_REFERENCE).wrench)
+    return calls, scheme.size
+
+
+def test_fast_scheme_matches_dense_on_a_real_run():
+    calls, size = _record_run(500)  # 0.5 s, dozens of truncations of the low-rank factor
+    fast, dense = LowRankScheme(size, 100.0, 1e-3), DenseScheme(size, 100.0, 1e-3)
+    worst_l = worst_w = 0.0
+    truncations = 0
+    for call in calls:
+        if call[0] == "update":
+            before = fast.rank
+            lf, ld = fast.update(*call[1:]), dense.update(*call[1:])
+            truncations += fast.rank < before
+            scale = max(np.abs(ld).max(), 1e-300)
+            worst_l = max(worst_l, np.abs(lf - ld).max() / scale)
+        else:
+            ef, ed = fast.estimate_then_adapt(*call[1:]), dense.estimate_then_adapt(*call[1:])
+            np.testing.assert_allclose(ef, ed, rtol=1e-9, atol=1e-12)
+            wd = dense.weights
+            worst_w = max(worst_w, np.abs(fast.weights - wd).max() / np.abs(wd).max())
+    assert truncations > 10
+    assert worst_l < 1e-9, worst_l
+    assert worst_w < 1e-9, worst_w
+    assert fast.weight_norm() == pytest.approx(dense.weight_norm(), rel=1e-9)
+    ef, ed = fast.excitation(), dense.excitation()
+    assert ef.lambda_max == pytest.approx(ed.lambda_max, rel=1e-9)
+    assert ef.rank == ed.rank
+    # Open point 8: P1 is numerically rank deficient with the paper's parameters.
+    assert ed.rank < 20 and ed.lambda_min == 0.0
+    np.testing.assert_allclose(fast.dense_p(), dense.dense_p(), atol=1e-12 * ed.lambda_max)
+
+
+def test_first_step_regularisation_gives_zero_gradient():
+    # Open point 5: L(0) = 0, so P^T L / (|L| + eps) must be 0 (not NaN) on the first step.
+    scheme = LowRankScheme(300, 100.0, 1e-3)
+    scheme.update(np.zeros(300), np.zeros(3))
+    est = scheme.estimate_then_adapt(np.ones(100), np.ones(3), 4e-4, 0.1, 1e-9,
+                                     slice(200, 300))
+    assert np.all(est == 0) and np.all(np.isfinite(scheme.weights))
+    np.testing.assert_allclose(scheme.weights[200:], 4e-4, rtol=1e-15)
+    assert np.all(scheme.weights[:200] == 0)

@@ -1,0 +1,90 @@
+"""Flight metrics: tracking RMS over time windows, estimation errors of the networks, weight
+and leakage norms, and the Remark 1 excitation check at the end of the run.
+
+The metrics object (a plain dict, JSON-ready: NaN becomes None) is the contract of
+`tiltquad fly --metrics` and `tiltquad compare`; keys:
+
+    status, message, controller, plant, seed, duration_s, wall_s, realtime_factor,
+    rms_eta_0_2, rms_eta_2_5, rms_eta_5_20      (3 values, rad: RMS of eta - eta_d per axis)
+    rms_xi_0_2,  rms_xi_2_5,  rms_xi_5_20       (3 values, m)
+    f13_err_rms_last5, f2_err_rms_last5         (3 values: RMS of estimate - true, last 5 s)
+    w_c_norm_end, w_b_norm_end                  (|W_hat_c|, |W_hat_b| at the end, Frobenius)
+    l1_norm_mean_last5, l2_norm_mean_last5      (mean |L1|, |L2| over the last 5 s)
+    p1_lambda_min_end, p1_excited_rank_end, p2_lambda_min_end, p2_excited_rank_end
+
+A window [a, b] s is evaluated on the samples with a <= t <= b (so 5_20 of a 20 s run
+includes the last sample); a window the flight did not reach gives None. ANC has no P or L:
+those keys are None for it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .sim import FlightLog
+
+#: Tracking windows (s) of the metrics contract.
+WINDOWS = ((0.0, 2.0), (2.0, 5.0), (5.0, 20.0))
+
+
+def _window(t: np.ndarray, a: float, b: float) -> np.ndarray:
+    return (t >= a - 1e-9) & (t <= b + 1e-9)
+
+
+def rms(x: np.ndarray, mask: np.ndarray | None = None) -> list[float] | None:
+    """Per-column RMS of x (N, k) over the rows in mask; None if no row is selected."""
+    sel = x if mask is None else x[mask]
+    if sel.shape[0] == 0:
+        return None
+    return [float(v) for v in np.sqrt(np.mean(sel**2, axis=0))]
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list):
+        return [_clean(v) for v in value]
+    return value
+
+
+def flight_metrics(log: FlightLog, duration: float | None = None) -> dict[str, Any]:
+    """The metrics object of one flight (see the module docstring). ``duration`` is the
+    requested flight time (s): a window past the end of a flight that stopped early is None."""
+    t = log.t
+    end = log.duration_s
+    requested = end if duration is None else duration
+    m: dict[str, Any] = {
+        "status": log.status,
+        "message": log.message,
+        "controller": log.controller,
+        "plant": log.plant,
+        "seed": log.seed,
+        "duration_s": end,
+        "wall_s": log.wall_s,
+        "realtime_factor": end / log.wall_s if log.wall_s > 0 else None,
+    }
+    eta_err, xi_err = log.eta - log.eta_d, log.xi - log.xi_d
+    for a, b in WINDOWS:
+        key = f"{a:g}_{b:g}"
+        reached = end >= min(b, requested) - 1e-9 and a < end + 1e-9
+        mask = _window(t, a, b)
+        m[f"rms_eta_{key}"] = rms(eta_err, mask) if reached else None
+        m[f"rms_xi_{key}"] = rms(xi_err, mask) if reached else None
+    last5 = t >= end - 5.0 - 1e-9
+    m["f13_err_rms_last5"] = rms(log.f13_hat - log.f13_true, last5)
+    m["f2_err_rms_last5"] = rms(log.f2_hat - log.f2_true, last5)
+    m["w_c_norm_end"] = float(log.w_c_norm[-1])
+    m["w_b_norm_end"] = float(log.w_b_norm[-1])
+    m["l1_norm_mean_last5"] = float(np.mean(log.l1_norm[last5]))
+    m["l2_norm_mean_last5"] = float(np.mean(log.l2_norm[last5]))
+    for p in ("p1", "p2"):
+        lam, rank = getattr(log, f"{p}_lambda_min"), getattr(log, f"{p}_rank")
+        m[f"{p}_lambda_min_end"] = float(lam[-1]) if lam.size else None
+        m[f"{p}_excited_rank_end"] = int(rank[-1]) if rank.size and rank[-1] >= 0 else None
+    if log.alloc_margin is not None:
+        m["saturated_fraction"] = float(np.mean(~log.alloc_feasible.astype(bool)))
+        m["allocation_margin_min"] = float(np.nanmin(log.alloc_margin))
+    return {k: _clean(v) for k, v in m.items()}
