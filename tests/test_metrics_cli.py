@@ -70,7 +70,7 @@ def test_fly_writes_the_metrics_contract(tmp_path, capsys):
 
 
 def test_compare_writes_metrics_and_eight_figures(tmp_path):
-    out = tmp_path / "cmp"
+    out = tmp_path / "new" / "cmp"  # created with its parents
     assert main(["compare", "--plant", "paper", "--duration", "0.3", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert set(m) == {"aftnc", "anc"}
@@ -86,7 +86,7 @@ def test_compare_writes_metrics_and_eight_figures(tmp_path):
     (["fly", "--controller", "pid"], "invalid choice: 'pid'"),
     (["fly", "--plant", "gazebo"], "invalid choice: 'gazebo'"),
     (["fly", "--metrics", "/no/such/folder/m.json"], "folder '/no/such/folder' does not exist"),
-    (["compare", "--out", "/no/such/folder/out"], "folder '/no/such/folder' does not exist"),
+    (["compare", "--out", "/proc/version/out"], "'/proc/version' is not a folder"),
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, message, capsys):
     assert main(argv) == 2

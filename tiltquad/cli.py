@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .control import CONTROLLERS, make_controller
+from .io import check_folder as _check_folder
 from .io import check_writable as _check_writable
 from .io import write_json
 from .metrics import flight_metrics
@@ -31,6 +32,14 @@ def check_writable(path: Path, what: str) -> Path:
     """`tiltquad.io.check_writable`, reported as a usage error."""
     try:
         return _check_writable(path, what)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def check_folder(path: Path, what: str) -> Path:
+    """`tiltquad.io.check_folder`, reported as a usage error."""
+    try:
+        return _check_folder(path, what)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
@@ -152,10 +161,8 @@ def compare(plant: str, duration: float, seed: int, out: Path) -> dict[str, dict
     """Fly AFTNC and ANC on the same plant and seed; write metrics.json and the figures."""
     from .plots import paper_figures
 
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {str(out)!r} is a file, not a folder")
-    check_writable(out, "--out")  # its parent folder must exist and be writable
-    out.mkdir(exist_ok=True)
+    check_folder(out, "--out")
+    out.mkdir(parents=True, exist_ok=True)
     logs = [fly(plant, name, duration, seed) for name in CONTROLLERS]
     metrics = {log.controller: flight_metrics(log, duration) for log in logs}
     write_json(out / "metrics.json", metrics)

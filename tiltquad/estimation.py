@@ -168,8 +168,13 @@ class DenseScheme:
 class LowRankScheme:
     """The estimation-error-based scheme with P = U^T M U of rank r <= ``max_rank`` and the
     weights W_hat = W + U^T Omega (see the module docstring). Same interface as
-    `DenseScheme`; exact to round-off. W, Q, L are stored transposed, (3, h); the small
-    coordinates Omega, G = U W, H = U Q, U L likewise as (3, r)."""
+    `DenseScheme`; exact to round-off.
+
+    Storage: W, Q, L transposed, (3, h); the small coordinates Omega, G = U W, U L as (3, r).
+    M, H = U Q and Q all decay by a = exp(-delta dt) each step, so they are kept as
+    sigma * (stored) with one scalar sigma (no pass over them for the decay); H and M share
+    one array, rows [H; M], so that both take their rank-one update in one operation.
+    """
 
     def __init__(
         self, size: int, delta: float, dt: float, *, max_rank: int = MAX_RANK,
@@ -182,29 +187,42 @@ class LowRankScheme:
         self.rtol = rtol
         self._a, self._w = _decay(delta, dt)
         self._u = np.zeros((max_rank, size))
-        self._m = np.zeros((max_rank, max_rank))
+        self._hm = np.zeros((3 + max_rank, max_rank))  # rows [H; M] / sigma
+        self._sigma = 1.0
         self._omega = np.zeros((3, max_rank))
         self._g = np.zeros((3, max_rank))  # (U W)^T
-        self._h = np.zeros((3, max_rank))  # (U Q)^T
         self._ell = np.zeros((3, max_rank))  # (U L)^T
         self.rank = 0
-        self._q = np.zeros((3, size))
+        self._q = np.zeros((3, size))  # Q^T / sigma
         self._wt = np.zeros((3, size))
         self._w_sq = 0.0
         self._leak = np.zeros((3, size))
         self.leak_norms = np.zeros(3)
 
+    @property
+    def _m(self) -> np.ndarray:
+        """M (r x r), unscaled."""
+        r = self.rank
+        return self._sigma * self._hm[3:3 + r, :r]
+
+    def _rescale(self) -> None:
+        """Fold sigma into the stored arrays (before truncation, or before it underflows)."""
+        self._hm *= self._sigma
+        self._q *= self._sigma
+        self._sigma = 1.0
+
     def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)."""
         if self.rank == self.max_rank:
             self._truncate()
-        r, a, w = self.rank, self._a, self._w
-        m, u = self._m, self._u[:r]
-        m[:r, :r] *= a
-        wy = w * y
-        self._q *= a
-        self._q += wy[:, None] * s_f
-        self._h[:, :r] *= a
+        elif self._sigma < 1e-100:
+            self._rescale()
+        r = self.rank
+        u = self._u[:r]
+        self._sigma *= self._a
+        sigma = self._sigma
+        inv = self._w / sigma
+        self._q += (inv * y)[:, None] * s_f
         norm_s = float(np.sqrt(s_f @ s_f))
         if norm_s > 0.0:
             c = u @ s_f
@@ -216,30 +234,31 @@ class LowRankScheme:
                 v -= c2 @ u
                 c += c2
                 rho = float(np.sqrt(v @ v))
-            self._h[:, :r] += wy[:, None] * c
-            wc = w * c
-            m[:r, :r] += wc[:, None] * c
+            # [H; M] += w [y; c] c^T (H = U Q gets w y c^T, M gets w c c^T).
+            self._hm[:3 + r, :r] += (inv * np.concatenate([y, c]))[:, None] * c
             if append:
                 q = v / rho
                 self._u[r] = q
-                m[:r, r] = m[r, :r] = rho * wc
-                m[r, r] = w * rho * rho
+                hm = self._hm
+                hm[3:3 + r, r] = hm[3 + r, :r] = (inv * rho) * c
+                hm[3 + r, r] = inv * rho * rho
+                hm[:3, r] = self._q @ q
                 self._g[:, r] = self._wt @ q
-                self._h[:, r] = self._q @ q
                 self._omega[:, r] = 0.0
                 self.rank = r = r + 1
         # U L = M U W_hat - U Q with U W_hat = G + Omega; L itself needs one pass.
-        pw = (self._g[:, :r] + self._omega[:, :r]) @ m[:r, :r]
-        self._ell[:, :r] = pw - self._h[:, :r]
-        self._leak = pw @ self._u[:r] - self._q
+        pw = (self._g[:, :r] + self._omega[:, :r]) @ self._hm[3:3 + r, :r]
+        self._ell[:, :r] = sigma * (pw - self._hm[:3, :r])
+        self._leak = sigma * (pw @ self._u[:r] - self._q)
         return self._leak.T
 
     def _truncate(self) -> None:
+        self._rescale()
         r = self.rank
         u = self._u[:r]
         self._wt += self._omega[:, :r] @ u  # flush Omega into W before U changes
         self._omega[:] = 0.0
-        lam, vec = np.linalg.eigh(self._m[:r, :r])
+        lam, vec = np.linalg.eigh(self._hm[3:3 + r, :r])
         keep = lam > self.rtol * max(lam[-1], 0.0)
         if np.all(keep):  # no room: drop the weakest direction (not exact; rank > max_rank)
             keep[0] = False
@@ -247,10 +266,10 @@ class LowRankScheme:
         k = lam.size
         self._u[:k] = np.ascontiguousarray(vec[:, keep].T) @ u
         self._u[k:] = 0.0
-        self._m[:] = 0.0
-        self._m[:k, :k] = np.diag(lam)
+        self._hm[:] = 0.0
+        self._hm[3:3 + k, :k] = np.diag(lam)
+        self._hm[:3, :k] = self._q @ self._u[:k].T
         self._g[:, :k] = self._wt @ self._u[:k].T
-        self._h[:, :k] = self._q @ self._u[:k].T
         wt = self._wt.ravel()
         self._w_sq = float(wt @ wt)
         self.rank = k
@@ -267,8 +286,8 @@ class LowRankScheme:
         estimate = w_s + self._omega[:, :r] @ us
         # P^T L = U^T M (U L): its coordinates in the rows of U go into Omega.
         self.leak_norms = _row_norms(self._leak)
-        scale = (gain * c) / (self.leak_norms + eps)
-        self._omega[:, :r] -= scale[:, None] * (self._ell[:, :r] @ self._m[:r, :r])
+        scale = (gain * c * self._sigma) / (self.leak_norms + eps)
+        self._omega[:, :r] -= scale[:, None] * (self._ell[:, :r] @ self._hm[3:3 + r, :r])
         ge = gain * e
         self._wt[:, b] += ge[:, None] * s_bar
         self._g[:, :r] += ge[:, None] * us
@@ -297,13 +316,12 @@ class LowRankScheme:
 
     def dense_p(self) -> np.ndarray:
         """P as an (h, h) array (for tests)."""
-        r = self.rank
-        u = self._u[:r]
-        return u.T @ self._m[:r, :r] @ u
+        u = self._u[: self.rank]
+        return u.T @ self._m @ u
 
     def excitation(self) -> Excitation:
         """lambda_min, lambda_max and excited rank of P from the r x r core (microseconds)."""
-        lam = np.linalg.eigvalsh(self._m[: self.rank, : self.rank])
+        lam = np.linalg.eigvalsh(self._m)
         if self.rank < self.size:
             lam = np.concatenate([lam, [0.0]])
         return _excitation(lam, self.size)

@@ -26,6 +26,22 @@ def check_writable(path: str | os.PathLike[str], what: str) -> Path:
     return p
 
 
+def check_folder(path: str | os.PathLike[str], what: str) -> Path:
+    """Raise ValueError naming ``what`` unless ``path`` is a folder or can be created (its
+    nearest existing ancestor is a writable folder). Creates nothing. Returns the path."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {str(p)!r} is a file, not a folder")
+    ancestor = p
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{what} {str(p)!r}: {str(ancestor)!r} is not a folder")
+    if not os.access(ancestor, os.W_OK):
+        raise ValueError(f"{what} {str(p)!r}: folder {str(ancestor)!r} is not writable")
+    return p
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it onto ``path``, on error

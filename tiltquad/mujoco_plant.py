@@ -15,14 +15,14 @@ acceptance 4):
 Mid-step evaluation. MuJoCo holds ``xfrc_applied`` and ``body_inertia`` constant over a physics
 step (all four RK4 stages), while `PaperPlant` evaluates damping and inertia at every RK4 stage
 and holds the wrench constant in the *body* frame. A value taken at the start of the step would
-act like a delay of half a step: a first-order error of about 1e-2 m and 1e-3 rad over the 2 s
-cross-check. So every held quantity is evaluated at the middle of the step, t + h/2, with the
+act like a delay of half a step: a first-order error, measured 1.2e-3 m and 1.6e-4 rad over the
+2 s cross-check. So every held quantity is evaluated at the middle of the step, t + h/2, with the
 state predicted there: omega_b and xi_dot extrapolated with the acceleration of the previous
 step, and the attitude turned by the half-step rotation (omega_b h/2 + omega_b_dot h^2/8, body
 frame) for the body-to-world rotation of body-frame vectors. The held values are then the step
-averages to O(h^2) and the plant matches `PaperPlant` to ~1e-7 (measured numbers in
-docs/model.md). Damping and inertia are updated before every physics substep, not only every
-control step.
+averages to O(h^2) and the plant matches `PaperPlant` to about 3e-6 rad and 1.5e-5 m over the
+2 s cross-check (falling 4x when h is halved; docs/model.md). Damping and inertia are updated
+before every physics substep, not only every control step.
 
 Two command modes (`MujocoPlant.step`):
 
@@ -47,8 +47,14 @@ import mujoco
 import numpy as np
 
 from . import frames
-from .model import CORE_BODY, load_model, rotor_geometry, vehicle_params, wrench_map
-from .model import thrust_vectors_from_angles
+from .model import (
+    CORE_BODY,
+    load_model,
+    rotor_geometry,
+    thrust_vectors_from_angles,
+    vehicle_params,
+    wrench_map,
+)
 from .state import State, VehicleParams, Wrench
 from .uncertainty import Sinusoids, Uncertainty
 
@@ -178,9 +184,10 @@ class MujocoPlant:
 
     Raises:
         ValueError: dt is not a positive integer multiple of the timestep (the message names
-            both); ``model`` given together with ``massless_tilt`` or ``scene``; the model has no
-            free joint on the core; the inertia varies but the core body's inertia is not
-            diagonal in its frame or the body is "simple" (runtime inertia writes ignored).
+            both); ``model`` given together with ``massless_tilt=True`` (``scene`` is ignored
+            then); the model has no free joint on the core; the inertia varies but the core
+            body's inertia is not diagonal in its frame or the body is "simple" (runtime
+            inertia writes ignored).
     """
 
     def __init__(
@@ -314,6 +321,30 @@ class MujocoPlant:
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._failed: PhysicsError | None = None
         self._warning_total = self._count_warnings() if self.strict else 0
+        return self.state
+
+    def set_state(
+        self,
+        xi: np.ndarray | None = None,
+        xi_dot: np.ndarray | None = None,
+        eta: np.ndarray | None = None,
+        omega_b: np.ndarray | None = None,
+    ) -> State:
+        """Overwrite the core body's pose and velocity (each (3,), None keeps the current one):
+        position xi (m) and velocity xi_dot (m/s) in the world frame, ZYX Euler angles eta
+        (rad), body rates omega_b (rad/s). Time, gimbals and rotors are kept; the acceleration
+        estimate of the mid-step prediction is cleared. Returns the new state."""
+        q, v = self._qpos_free, self._qvel_free
+        if xi is not None:
+            q[0:3] = xi
+        if eta is not None:
+            q[3:7] = frames.euler_to_quat(np.asarray(eta, dtype=float))
+        if xi_dot is not None:
+            v[0:3] = xi_dot
+        if omega_b is not None:
+            v[3:6] = omega_b
+        self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        mujoco.mj_forward(self.model, self.data)
         return self.state
 
     @property

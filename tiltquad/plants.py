@@ -68,6 +68,15 @@ def damping_force(xi_dot: np.ndarray, d: np.ndarray) -> np.ndarray:
     return -d * np.abs(xi_dot) * xi_dot
 
 
+def _body_rates(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
+    """omega_b = R1(eta) eta_dot, eq. (2), in scalar arithmetic; (3,), rad/s."""
+    phi, theta, _ = eta.tolist()
+    dphi, dtheta, dpsi = eta_dot.tolist()
+    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    return np.array([dphi - st * dpsi, cf * dtheta + sf * ct * dpsi,
+                     -sf * dtheta + cf * ct * dpsi])
+
+
 def _columns(s: Sinusoids) -> tuple[tuple[float, float, float, float], ...]:
     """Per axis (mean, amplitude, omega, phase) as floats."""
     return tuple(
@@ -132,8 +141,7 @@ class PaperPlant:
         """The current `State`."""
         x = self.x
         eta, eta_dot = x[6:9].copy(), x[9:12].copy()
-        return State(self.t, x[0:3].copy(), x[3:6].copy(), eta, eta_dot,
-                     frames.r1(eta) @ eta_dot)
+        return State(self.t, x[0:3].copy(), x[3:6].copy(), eta, eta_dot, _body_rates(eta, eta_dot))
 
     def derivative(self, t: float, x: np.ndarray, wrench: Wrench) -> np.ndarray:
         """dx/dt of the state x = [xi, xi_dot, eta, eta_dot] (12,) under a body wrench.

@@ -190,16 +190,17 @@ def simulate(
 
 
 def _check(state, out, k: int) -> tuple[str, str]:
-    values = (state.xi, state.xi_dot, state.eta, state.eta_dot, out.wrench.force,
-              out.wrench.torque)
-    if not all(np.all(np.isfinite(v)) for v in values):
+    # One dot product per vector: NaN and inf propagate into the sum.
+    total = sum(float(v @ v) for v in (state.xi, state.xi_dot, state.eta, state.eta_dot,
+                                        out.wrench.force, out.wrench.torque))
+    if not math.isfinite(total):
         return "diverged", f"non-finite state or command at t = {state.t:.3f} s"
-    if abs(state.eta[1]) > math.pi / 2 - SINGULARITY_MARGIN:
+    if abs(float(state.eta[1])) > math.pi / 2 - SINGULARITY_MARGIN:
         return "singularity", (
-            f"pitch {state.eta[1]:+.3f} rad within {SINGULARITY_MARGIN} rad of the Euler "
-            f"singularity at t = {state.t:.3f} s"
+            f"pitch {float(state.eta[1]):+.3f} rad within {SINGULARITY_MARGIN} rad of the "
+            f"Euler singularity at t = {state.t:.3f} s"
         )
-    err = max(np.abs(out.rotational.error).max(), np.abs(out.translational.error).max())
+    err = max(float(abs(out.rotational.error).max()), float(abs(out.translational.error).max()))
     if err > RUNAWAY_ERROR:
         return "diverged", f"tracking error {err:.3g} beyond {RUNAWAY_ERROR} at t = {state.t:.3f} s"
     return "completed", ""

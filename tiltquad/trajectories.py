@@ -6,6 +6,7 @@ xi_d(t) = [cos(t - 0.8), cos t, cos t + 0.3] m, read in the z-up world frame (Op
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -40,11 +41,13 @@ class Cosine:
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __call__(self, t: float) -> RefSample:
-        a = np.asarray(self.amplitude)
-        w = np.asarray(self.omega)
-        arg = w * t + np.asarray(self.phase)
-        c, s = np.cos(arg), np.sin(arg)
-        return RefSample(a * c + np.asarray(self.offset), -a * w * s, -a * w * w * c)
+        pos, vel, acc = [], [], []
+        for a, w, ph, off in zip(self.amplitude, self.omega, self.phase, self.offset):
+            c, s = math.cos(w * t + ph), math.sin(w * t + ph)
+            pos.append(a * c + off)
+            vel.append(-a * w * s)
+            acc.append(-a * w * w * c)
+        return RefSample(np.array(pos), np.array(vel), np.array(acc))
 
 
 @dataclass(frozen=True)

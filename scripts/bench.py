@@ -1,0 +1,106 @@
+"""tiltquad benchmarks: medians and ratios measured in one run, on this machine.
+
+    python scripts/bench.py [--only paper,estimator] [--duration 20]
+
+* paper: wall time of the paper's 20 s flight on the paper plant, AFTNC and ANC (m1 = 512,
+  m2 = 125), with the per-step cost of each part (controller, plant, logging).
+* estimator: per-step cost of the rotational estimation scheme (P1 is 1536 x 1536), fast
+  (low-rank) against dense, replaying the same recorded inputs from a real flight.
+
+Timings are medians over repeated calls; the machine is shared, so compare ratios measured
+in the same run rather than numbers across runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from tiltquad.control import make_controller
+from tiltquad.estimation import DenseScheme, LowRankScheme
+from tiltquad.model import load_model, vehicle_params
+from tiltquad.plants import PaperPlant
+from tiltquad.sim import simulate
+from tiltquad.trajectories import PAPER_REFERENCE
+
+
+def bench_paper(duration: float) -> None:
+    params = vehicle_params(load_model())
+    print(f"== paper plant, {duration:g} s flight (wall time, one run each) ==")
+    for name in ("aftnc", "anc"):
+        log = simulate(PaperPlant(params), make_controller(name, params), duration)
+        print(f"{name:6s} wall {log.wall_s:6.2f} s   {duration / log.wall_s:5.2f}x real time   "
+              f"{log.wall_s / (log.t.size) * 1e6:6.0f} us/step   status {log.status}")
+    # Per-step split: controller and plant, median over a 2 s flight.
+    plant, ctrl = PaperPlant(params), make_controller("aftnc", params)
+    s = plant.state
+    tc, tp = [], []
+    with threadpool_limits(1):
+        for _ in range(2000):
+            t0 = time.perf_counter_ns()
+            out = ctrl.update(s, PAPER_REFERENCE)
+            t1 = time.perf_counter_ns()
+            s = plant.step(out.wrench)
+            tc.append(t1 - t0)
+            tp.append(time.perf_counter_ns() - t1)
+    print(f"AFTNC controller median {statistics.median(tc) / 1e3:6.1f} us/step, "
+          f"paper plant (RK4) median {statistics.median(tp) / 1e3:6.1f} us/step")
+
+
+def _recorded_inputs(steps: int):
+    params = vehicle_params(load_model())
+    plant, ctrl = PaperPlant(params), make_controller("aftnc", params)
+    scheme = ctrl.rotational.scheme
+    calls = []
+    update, adapt = scheme.update, scheme.estimate_then_adapt
+    scheme.update = lambda s_f, y: (calls.append((s_f.copy(), y.copy())), update(s_f, y))[1]
+
+    def rec_adapt(*args):
+        calls[-1] = calls[-1] + (tuple(a.copy() if isinstance(a, np.ndarray) else a
+                                       for a in args),)
+        return adapt(*args)
+
+    scheme.estimate_then_adapt = rec_adapt
+    s = plant.state
+    for _ in range(steps):
+        s = plant.step(ctrl.update(s, PAPER_REFERENCE).wrench)
+    return calls, scheme.size
+
+
+def bench_estimator(steps: int = 600) -> None:
+    calls, size = _recorded_inputs(steps)
+    print(f"== rotational estimation scheme, h = {size}, {len(calls)} recorded steps ==")
+    medians = {}
+    with threadpool_limits(1):
+        for name, cls in (("fast (low-rank)", LowRankScheme), ("dense (oracle)", DenseScheme)):
+            scheme = cls(size, 100.0, 1e-3)
+            times = []
+            for s_f, y, adapt_args in calls:
+                t0 = time.perf_counter_ns()
+                scheme.update(s_f, y)
+                scheme.estimate_then_adapt(*adapt_args)
+                times.append(time.perf_counter_ns() - t0)
+            medians[name] = statistics.median(times[100:]) / 1e3
+            print(f"{name:16s} median {medians[name]:8.1f} us/step   "
+                  f"p99 {np.percentile(times[100:], 99) / 1e3:8.1f} us")
+    print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", default="paper,estimator")
+    parser.add_argument("--duration", type=float, default=20.0)
+    args = parser.parse_args()
+    parts = set(args.only.split(","))
+    if "paper" in parts:
+        bench_paper(args.duration)
+    if "estimator" in parts:
+        bench_estimator()
+
+
+if __name__ == "__main__":
+    main()
