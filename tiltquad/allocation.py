@@ -80,7 +80,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import daqp
@@ -171,6 +171,17 @@ class Allocation:
     stage: str
     qp_step: str
     failed: tuple[int, ...]
+
+    @classmethod
+    def _make(cls, *values: Any) -> Allocation:
+        # The hot path's constructor: fills the instance dict directly, bypassing the frozen
+        # dataclass __init__ (one object.__setattr__ per field, ~5 us on a slow CPython).
+        obj = object.__new__(cls)
+        obj.__dict__.update(zip(_ALLOCATION_FIELDS, values, strict=True))
+        return obj
+
+
+_ALLOCATION_FIELDS = tuple(f.name for f in fields(Allocation))
 
 
 def to_json(allocation: Allocation) -> dict[str, Any]:
@@ -616,7 +627,7 @@ class Allocator:
         if max(map(abs, residual.tolist())) > self.tolerance:  # not expected at full rank
             return self._finish(w, f, problem, hold_servo, hold_push, "pinv", "")
         thrust_arr = np.array(thrust)
-        return Allocation(
+        return Allocation._make(
             True, margin, residual, achieved, w, thrust_arr, np.sqrt(thrust_arr * self._inv_kf),
             np.array(servo), np.array(push), f.reshape(n, 3), (), "pinv", "", problem.failed,
         )
@@ -725,7 +736,7 @@ class Allocator:
         active = self._active(flagged, fl, fcmd, thrust, stage) if flagged else []
         active.extend(problem.failed_names)
         thrust_arr = np.array(thrust)
-        return Allocation(
+        return Allocation._make(
             feasible, margin, residual, achieved, w, thrust_arr,
             np.sqrt(thrust_arr * self._inv_kf), np.array(servo), np.array(push),
             f_arr.reshape(n, 3), tuple(active), stage, qp_step, problem.failed,
@@ -738,17 +749,18 @@ class Allocator:
         """Names of the limits at their bound (relative tolerance 1e-7 of T_max)."""
         active = []
         tmin = self.thrust_min
+        polytope = [False] * self.n_rotors
+        if stage == "qp" and any(thrust[i] >= self._polytope_floor[i] for i in rotors):
+            # A QP answer is limited by the polytope (a pseudo-inverse answer by the ball).
+            reach = (self.ball_normals @ np.array(fl).reshape(-1, 3).T).max(axis=0).tolist()
+            polytope = [r >= self.ball_ratio * t * (1 - 1e-7) for r, t in zip(reach, self._tmax)]
         for i in rotors:
             tmax = self._tmax[i]
             limit = 1e-7 * tmax
             fx, fy, fz = fcmd[3 * i : 3 * i + 3]
             if fz - tmin <= limit:
                 active.append(f"thrust_min[{i}]")
-            # A QP answer is limited by the polytope, a pseudo-inverse answer by the ball.
-            polytope = stage == "qp" and float(
-                (self.ball_normals @ np.array(fl[3 * i : 3 * i + 3])).max()
-            ) >= self.ball_ratio * tmax - limit
-            if polytope or tmax - thrust[i] <= limit:
+            if polytope[i] or tmax - thrust[i] <= limit:
                 active.append(f"thrust_max[{i}]")
             if thrust[i] > 1e-6 * tmax:  # an idle rotor: every tilt face meets at the apex
                 for (gx, gy, gz), name in zip(self._faces_py[i], self._face_names[i], strict=True):
