@@ -106,15 +106,19 @@ def simulate(
     duration: float,
     *,
     reference: Reference = PAPER_REFERENCE,
+    allocator: Any = None,
     seed: int = 0,
     plant_name: str = "paper",
     progress: Callable[[int], None] | None = None,
 ) -> FlightLog:
     """Fly ``controller`` on ``plant`` for ``duration`` s along ``reference``.
 
-    The controller's period must equal the plant's control period. ``progress`` is called
-    with the number of steps done every 1000 steps. Returns a `FlightLog` whose status says
-    how the run ended.
+    With an ``allocator`` (`tiltquad.allocation.Allocator`) each body wrench is turned into
+    servo and push angles and rotor speeds (`tiltquad.mujoco_plant.ActuatorCommand`) for a
+    `MujocoPlant`; without one the wrench goes to the plant as it is (the paper plant, or the
+    MuJoCo plant's ideal-wrench mode). The controller's period must equal the plant's control
+    period. ``progress`` is called with the number of steps done every 1000 steps. Returns a
+    `FlightLog` whose status says how the run ended.
     """
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
@@ -138,10 +142,23 @@ def simulate(
     params, unc = plant.params, plant.uncertainty
     rot, tra = controller.rotational, controller.translational
     has_p = hasattr(rot, "scheme")
+    mujoco_run = hasattr(plant, "achieved_wrench")
+    if mujoco_run:
+        for name, width in (("quat", 4), ("servo", 4), ("push", 4), ("rotor_speed", 4),
+                            ("thrust", 4), ("wrench_achieved", 6)):
+            setattr(log, name, _alloc(n, width))
+    if allocator is not None:
+        from .mujoco_plant import ActuatorCommand
+
+        if not mujoco_run:
+            raise ValueError("an allocator needs a MuJoCo plant (the paper plant takes wrenches)")
+        log.alloc_margin = _alloc(n, None)
+        log.alloc_feasible = np.zeros(n, dtype=bool)
     controller.reset()
     state = plant.reset()
     start = time.perf_counter()
     status, message, k = "completed", "", 0
+    previous, saturated = None, False
     with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
         for k in range(n):
             out = controller.update(state, reference)
@@ -174,9 +191,35 @@ def simulate(
                 log.w_c_norm[k] = np.linalg.norm(rot.w13)
                 log.w_b_norm[k] = np.linalg.norm(tra.w)
             status, message = _check(state, out, k)
+            command: Any = out.wrench
+            if allocator is not None and status == "completed":
+                previous = allocator.allocate(out.wrench.as_vector(), previous)
+                command = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
+                log.alloc_margin[k] = previous.margin
+                log.alloc_feasible[k] = previous.feasible
+                if previous.feasible == saturated:
+                    saturated = not previous.feasible
+                    text = (f"allocation saturated ({', '.join(previous.active) or 'limits'}), "
+                            f"margin {previous.margin:.3g}" if saturated else
+                            f"allocation feasible again, margin {previous.margin:.3g}")
+                    log.events.append((state.t, "WARN" if saturated else "INFO", text))
+            if mujoco_run:
+                log.quat[k] = plant.quat
+                log.servo[k] = plant.servo
+                log.push[k] = plant.push
+                log.thrust[k] = plant.thrust
+                log.rotor_speed[k] = plant.rotor_speed
+                log.wrench_achieved[k] = plant.achieved_wrench()
+                if status == "completed" and plant.touching_floor():
+                    status = "floor"
+                    message = f"the vehicle touched the floor at t = {state.t:.3f} s"
             if status != "completed" or k == steps:
                 break
-            state = plant.step(out.wrench)
+            try:
+                state = plant.step(command)
+            except RuntimeError as exc:  # mujoco_plant.PhysicsError
+                status, message = "diverged", str(exc)
+                break
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1)
     if k < steps:
@@ -186,6 +229,8 @@ def simulate(
     log.f2_true[:] = true_f2(log.t, log.xi_dot, log.alpha2_dot, params, unc)
     log.wall_s = time.perf_counter() - start
     log.status, log.message = status, message
+    log.events.append((log.duration_s, "INFO" if status == "completed" else "ERROR",
+                       f"exit: {status}" + (f" ({message})" if message else "")))
     return log
 
 
