@@ -249,8 +249,11 @@ class LowRankScheme:
         # U L = M U W_hat - U Q with U W_hat = G + Omega; L itself needs one pass.
         pw = (self._g[:, :r] + self._omega[:, :r]) @ self._hm[3:3 + r, :r]
         self._ell[:, :r] = sigma * (pw - self._hm[:3, :r])
-        self._leak = sigma * (pw @ self._u[:r] - self._q)
-        return self._leak.T
+        leak = self._leak  # sigma (pw U - Q~), in place: no (3, h) temporaries
+        np.matmul(pw, self._u[:r], out=leak)
+        leak -= self._q
+        leak *= sigma
+        return leak.T
 
     def _truncate(self) -> None:
         self._rescale()
