@@ -26,9 +26,10 @@ from __future__ import annotations
 import math
 import os
 import uuid
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
@@ -36,21 +37,30 @@ import rerun.blueprint as rrb
 
 from . import frames
 from .io import atomic_path
-from .model import RotorGeometry, load_model, rotor_geometry
 from .sim import FlightLog
+
+if TYPE_CHECKING:  # tiltquad.model imports mujoco: only load it when a geometry is needed
+    from .model import RotorGeometry
 
 __all__ = [
     "write_rrd",
     "summarise_rrd",
     "format_summary",
+    "read_series",
+    "rotor_quaternions",
     "TIMELINE",
     "STEP_TIMELINE",
     "SCENE_RATE_HZ",
     "PATH_POINTS_MAX",
     "THRUST_ARROW_SCALE",
+    "AXES_ETA",
+    "AXES_XI",
+    "WRENCH_AXES",
     "ERROR_ETA",
     "ERROR_XI",
     "EVENTS",
+    "WORLD",
+    "VEHICLE",
     "TRACKING_SERIES",
 ]
 
@@ -119,6 +129,8 @@ def write_rrd(
     """
     _check_log(log)
     if geometry is None:
+        from .model import load_model, rotor_geometry
+
         geometry = rotor_geometry(load_model())
     _check_geometry(geometry)
     plan = _plan(log, geometry)
@@ -287,8 +299,11 @@ def _plan(log: FlightLog, geometry: RotorGeometry) -> dict[str, Any]:
     if log.quat is not None:
         quat = np.asarray(log.quat, dtype=np.float64)[idx]
     else:
-        quat = np.array([frames.euler_to_quat(e) if np.all(np.isfinite(e)) else [np.nan] * 4
-                         for e in np.asarray(log.eta, dtype=np.float64)[idx]]).reshape(-1, 4)
+        eta = np.asarray(log.eta, dtype=np.float64)[idx]
+        finite = np.all(np.isfinite(eta), axis=1)
+        quat = np.full((idx.size, 4), np.nan)
+        if finite.any():
+            quat[finite] = [frames.euler_to_quat(e) for e in eta[finite]]
     pos = np.asarray(log.xi, dtype=np.float64)[idx]
     ok = np.all(np.isfinite(quat), axis=1) & np.all(np.isfinite(pos), axis=1)
     ok &= np.linalg.norm(np.nan_to_num(quat), axis=1) > 0
@@ -306,10 +321,12 @@ def _plan(log: FlightLog, geometry: RotorGeometry) -> dict[str, Any]:
 
     events = sorted(((float(t), str(level).upper(), str(text)) for t, level, text in log.events),
                     key=lambda e: e[0])
-    events = [(t, level if level in _LEVELS else "INFO", text) for t, level, text in events]
+    aliases = {"WARNING": "WARN", "FATAL": "CRITICAL"}
+    events = [(t, aliases.get(level, level if level in _LEVELS else "INFO"), text)
+              for t, level, text in events]
     if not any(text.lower().startswith("exit") for _, _, text in events):
         level = "INFO" if log.status == "completed" else "ERROR"
-        text = f"exit: {log.status}" + (f": {log.message}" if log.message else "")
+        text = f"exit: {log.status}" + (f" ({log.message})" if log.message else "")
         events.append((float(log.t[-1]), level, text))
 
     return {
@@ -555,8 +572,10 @@ def _open(path: str | os.PathLike[str]):
     if not p.is_file():
         raise ValueError(f"{str(p)!r} is not a file")
     try:
-        reader = RrdReader(str(p))
-        recordings = reader.recordings()
+        with warnings.catch_warnings():  # e.g. "no footer": the error below says enough
+            warnings.simplefilter("ignore")
+            reader = RrdReader(str(p))
+            recordings = reader.recordings()
     except Exception as err:  # rerun raises its own error types for a bad file
         raise ValueError(f"{str(p)!r} is not a Rerun .rrd file: {err}") from None
     if not recordings:

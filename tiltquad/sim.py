@@ -19,6 +19,7 @@ from threadpoolctl import threadpool_limits
 
 from .control import SixDofController
 from .plants import Plant, true_f13, true_f2
+from .state import Wrench
 from .trajectories import PAPER_REFERENCE, Reference
 
 STATUSES = ("completed", "diverged", "singularity", "floor")
@@ -197,6 +198,9 @@ def simulate(
                 command = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
                 log.alloc_margin[k] = previous.margin
                 log.alloc_feasible[k] = previous.feasible
+                if not previous.feasible:  # the filters must see what the plant gets
+                    achieved = previous.achieved
+                    controller.applied(Wrench(achieved[:3], achieved[3:]))
                 if previous.feasible == saturated:
                     saturated = not previous.feasible
                     text = (f"allocation saturated ({', '.join(previous.active) or 'limits'}), "

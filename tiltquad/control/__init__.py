@@ -60,6 +60,14 @@ class SixDofController:
         )
         return ControlOutput(Wrench(tra.command, rot.command), rot, tra)
 
+    def applied(self, wrench: Wrench) -> None:
+        """Tell the controller the body wrench actually applied over the coming step, when
+        allocation limits cut the demand (AFTNC's filters use the applied input; ANC has
+        none)."""
+        for sub, value in ((self.rotational, wrench.torque), (self.translational, wrench.force)):
+            if hasattr(sub, "applied"):
+                sub.applied(value)
+
 
 def make_controller(
     name: str,

@@ -88,8 +88,17 @@ class RotationalAFTNC(_Subsystem):
         tau = np.array([ft[i] - z1[i] - self._chi[i] for i in range(3)]) - f13_hat
         tau_b = torque_from_generalised(eta, tau)
         self._prev = (s1, tau, tau_b)
+        self._r1_now = r1
         return SubsystemOutput(tau_b, tau, f13_hat, np.array(z1), z2a, np.array(alpha),
                                np.array(alpha_dot))
+
+    def applied(self, torque_b: np.ndarray) -> None:
+        """Tell the controller the body torque (3,) actually applied over the coming step
+        (after allocation limits); the filtered torque tau^fl of (27) must see what the
+        plant received. Without this call it is the demanded torque."""
+        if self._prev is not None:
+            s1, _, _ = self._prev
+            self._prev = (s1, self._r1_now.T @ torque_b, np.asarray(torque_b, dtype=float))
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P1."""
@@ -151,8 +160,18 @@ class TranslationalAFTNC(_Subsystem):
         v = np.array([ft[i] - e1[i] - self._chi[i] for i in range(3)]) - self._g - f2_hat
         u = mass * (r_e2b @ v)
         self._prev = (s2, e2a, v + self._g, u)
+        self._r_now = r_e2b
         return SubsystemOutput(u, u, f2_hat, np.array(e1), e2a, np.array(alpha),
                                np.array(alpha_dot))
+
+    def applied(self, force_b: np.ndarray) -> None:
+        """Tell the controller the body force (3,) actually applied over the coming step
+        (after allocation limits), so that the filtered f2 of (45)-(46) sees what the plant
+        received. Without this call it is the demanded force."""
+        if self._prev is not None:
+            s2, e2a, _, _ = self._prev
+            u = np.asarray(force_b, dtype=float)
+            self._prev = (s2, e2a, self._r_now.T @ u / self.params.mass + self._g, u)
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P2."""
