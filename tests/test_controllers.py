@@ -93,3 +93,33 @@ def test_closed_loop_converges_on_the_paper_plant(name):
 def test_unknown_controller_is_rejected():
     with pytest.raises(ValueError, match="unknown controller 'pid'"):
         make_controller("pid", PARAMS)
+
+
+def test_applied_wrench_feeds_the_filters_and_holds_the_integrals():
+    from tiltquad.state import Wrench
+
+    plant = PaperPlant(PARAMS)
+    a, b = make_controller("aftnc", PARAMS), make_controller("aftnc", PARAMS)
+    s = plant.state
+    for k in range(50):
+        oa, ob = a.update(s, PAPER_REFERENCE), b.update(s, PAPER_REFERENCE)
+        np.testing.assert_array_equal(oa.wrench.force, ob.wrench.force)
+        # Telling b that exactly the demand was applied, without anti-windup, changes nothing.
+        b.applied(ob.wrench, anti_windup=False)
+        s = plant.step(oa.wrench)
+    # (the generalised torque is recomputed from tau_b: equal to round-off)
+    np.testing.assert_allclose(a.rotational.scheme.leak, b.rotational.scheme.leak, rtol=1e-12,
+                               atol=1e-18)
+    # Now b is told that only half the wrench got through: its filters (and so L) differ,
+    # and with anti-windup its integral terms keep their values of the previous step.
+    out = b.update(s, PAPER_REFERENCE)
+    chi_before = (b.rotational._chi_before, b.translational._chi_before)
+    b.applied(Wrench(0.5 * out.wrench.force, 0.5 * out.wrench.torque))
+    np.testing.assert_array_equal(b.rotational.chi, chi_before[0])
+    np.testing.assert_array_equal(b.translational.chi, chi_before[1])
+    a.update(s, PAPER_REFERENCE)
+    s = plant.step(out.wrench)
+    a.update(s, PAPER_REFERENCE)
+    b.update(s, PAPER_REFERENCE)
+    assert np.abs(a.rotational.scheme.leak - b.rotational.scheme.leak).max() > 1e-6
+    assert np.abs(a.translational.scheme.leak - b.translational.scheme.leak).max() > 1e-6

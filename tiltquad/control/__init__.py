@@ -60,13 +60,16 @@ class SixDofController:
         )
         return ControlOutput(Wrench(tra.command, rot.command), rot, tra)
 
-    def applied(self, wrench: Wrench) -> None:
+    def applied(self, wrench: Wrench, *, anti_windup: bool = True) -> None:
         """Tell the controller the body wrench actually applied over the coming step, when
-        allocation limits cut the demand (AFTNC's filters use the applied input; ANC has
-        none)."""
+        allocation limits cut the demand: AFTNC's filters then see the applied input, and
+        with ``anti_windup`` the integral terms chi1, chi2 hold this step (conditional
+        integration). Call it after `update`, only when the demand was not delivered."""
         for sub, value in ((self.rotational, wrench.torque), (self.translational, wrench.force)):
             if hasattr(sub, "applied"):
                 sub.applied(value)
+            if anti_windup:
+                sub.hold_integral()
 
 
 def make_controller(

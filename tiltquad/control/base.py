@@ -43,7 +43,13 @@ class _Subsystem:
     def reset(self) -> None:
         """Forget all internal state (errors, integrals, filters, weights)."""
         self._chi = [0.0, 0.0, 0.0]
+        self._chi_before = self._chi
         self._e2_prev: list[float] | None = None
+
+    def hold_integral(self) -> None:
+        """Undo this step's increment of chi (conditional integration, an anti-windup used
+        only while the actuators cannot deliver the demand; the paper has no limits)."""
+        self._chi = self._chi_before
 
     @property
     def chi(self) -> np.ndarray:
@@ -72,6 +78,7 @@ class _Subsystem:
             alpha.append(a)
             alpha_dot.append(ad)
             e2.append(xds[i] - a)
+        self._chi_before = self._chi
         if self._e2_prev is not None:
             h = 0.5 * self.dt
             self._chi = [c + h * (q + r) for c, q, r in zip(self._chi, self._e2_prev, e2)]
