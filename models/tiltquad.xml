@@ -62,17 +62,18 @@
         </default>
       </default>
       <!-- Gimbal hinges. armature is the servos' reflected rotor inertia; the servos' damping is the
-           actuators' kv. -->
+           actuators' kv. solreflimit makes the +-pi/2 end stops stiff (4 ms, critically damped;
+           MuJoCo's default 20 ms lets a fast-swinging rotor group overshoot its stop by 0.1 rad). -->
       <default class="servo">
         <joint type="hinge" axis="1 0 0" range="-1.5707963267948966 1.5707963267948966"
-          armature="2e-4"/>
+          armature="2e-4" solreflimit="0.004 1"/>
         <!-- joint inertia 2.9e-4 kg m^2 at zero tilt: w_n = sqrt(kp / I) = 124.6 rad/s (19.8 Hz),
              zeta = kv / (2 sqrt(kp I)) = 0.69, -3 dB bandwidth 20.2 Hz; stall torque 1.5 N m. -->
         <position kp="4.5" kv="0.05" inheritrange="1" forcerange="-1.5 1.5"/>
       </default>
       <default class="push">
         <joint type="hinge" axis="0 1 0" range="-1.5707963267948966 1.5707963267948966"
-          armature="2e-4"/>
+          armature="2e-4" solreflimit="0.004 1"/>
         <!-- joint inertia 2.7e-4 kg m^2: w_n = 125.5 rad/s (20.0 Hz), zeta = 0.70, -3 dB bandwidth
              20.1 Hz; stall torque 0.6 N m (a 25 g servo). -->
         <position kp="4.25" kv="0.0475" inheritrange="1" forcerange="-0.6 0.6"/>

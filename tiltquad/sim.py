@@ -82,7 +82,7 @@ class FlightLog:
     quat: np.ndarray | None = None  # (N, 4) core body orientation, MuJoCo w, x, y, z
     servo: np.ndarray | None = None  # (N, 4) measured servo joint angles, rad
     push: np.ndarray | None = None  # (N, 4) measured push joint angles, rad
-    rotor_speed: np.ndarray | None = None  # (N, 4) commanded rotor speeds, rad/s
+    rotor_speed: np.ndarray | None = None  # (N, 4) rotor speeds commanded at the step, rad/s
     thrust: np.ndarray | None = None  # (N, 4) actual rotor thrusts (after the lag), N
     wrench_achieved: np.ndarray | None = None  # (N, 6) body wrench the actuators produce
     alloc_margin: np.ndarray | None = None  # (N,) allocation margin (see allocation.py)
@@ -212,7 +212,8 @@ def simulate(
                 log.servo[k] = plant.servo
                 log.push[k] = plant.push
                 log.thrust[k] = plant.thrust
-                log.rotor_speed[k] = plant.rotor_speed
+                # The command issued at this step (the plant's is still the previous one).
+                log.rotor_speed[k] = previous.rotor_speed if allocator is not None else 0.0
                 log.wrench_achieved[k] = plant.achieved_wrench()
                 if status == "completed" and plant.touching_floor():
                     status = "floor"
