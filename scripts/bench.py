@@ -71,9 +71,10 @@ def _recorded_inputs(steps: int):
     return calls, scheme.size
 
 
-def bench_estimator(steps: int = 600) -> None:
+def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
     calls, size = _recorded_inputs(steps)
-    print(f"== rotational estimation scheme, h = {size}, {len(calls)} recorded steps ==")
+    print(f"== rotational estimation scheme, h = {size}, {len(calls)} recorded steps "
+          f"(statistics over steps {skip}..: past the start-up transient) ==")
     medians = {}
     with threadpool_limits(1):
         for name, cls in (("fast (low-rank)", LowRankScheme), ("dense (oracle)", DenseScheme)):
@@ -84,9 +85,10 @@ def bench_estimator(steps: int = 600) -> None:
                 scheme.update(s_f, y)
                 scheme.estimate_then_adapt(*adapt_args)
                 times.append(time.perf_counter_ns() - t0)
-            medians[name] = statistics.median(times[100:]) / 1e3
+            medians[name] = statistics.median(times[skip:]) / 1e3
             print(f"{name:16s} median {medians[name]:8.1f} us/step   "
-                  f"p99 {np.percentile(times[100:], 99) / 1e3:8.1f} us")
+                  f"mean {np.mean(times[skip:]) / 1e3:8.1f} us   "
+                  f"p99 {np.percentile(times[skip:], 99) / 1e3:8.1f} us")
     print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x")
 
 

@@ -44,12 +44,12 @@ def test_p_and_q_match_the_integral_for_constant_regressor(cls):
     assert exc.lambda_max == pytest.approx(factor * s @ s, rel=1e-12)
 
 
-def _record_run(steps: int):
+def _record_run(steps: int, subsystem: str = "rotational"):
     """Fly AFTNC with the fast scheme on the paper plant and record every call the
-    rotational scheme receives."""
+    scheme of ``subsystem`` receives."""
     plant = PaperPlant(PARAMS)
     ctrl = make_controller("aftnc", PARAMS, dt=plant.dt)
-    scheme = ctrl.rotational.scheme
+    scheme = getattr(ctrl, subsystem).scheme
     calls = []
     update, adapt = scheme.update, scheme.estimate_then_adapt
 
@@ -68,8 +68,11 @@ def _record_run(steps: int):
     return calls, scheme.size
 
 
-def test_fast_scheme_matches_dense_on_a_real_run():
-    calls, size = _record_run(500)  # 0.5 s, dozens of truncations of the low-rank factor
+@pytest.mark.parametrize("subsystem", ["rotational", "translational"])
+def test_fast_scheme_matches_dense_on_a_real_run(subsystem):
+    # 0.5 s of the paper's flight, dozens of truncations of the low-rank factor.
+    calls, size = _record_run(500, subsystem)
+    assert size == (1536 if subsystem == "rotational" else 125)
     fast, dense = LowRankScheme(size, 100.0, 1e-3), DenseScheme(size, 100.0, 1e-3)
     worst_l = worst_w = 0.0
     truncations = 0

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _kernels
+
 
 class FirstOrderFilter:
     """The filter l x_dot = -x + u of eqs. (12), (27), (45), advanced exactly over a step of
@@ -61,8 +63,10 @@ class FirstOrderFilter:
         self.x = np.array(x0, dtype=float)
 
     def step(self, u_start: np.ndarray, u_end: np.ndarray) -> np.ndarray:
-        """Advance one step with the input going linearly from u_start to u_end; returns x."""
-        self.x = self._a * self.x + self._b0 * u_start + self._b1 * u_end
+        """Advance one step with the input going linearly from u_start to u_end (arrays of
+        x's shape); returns x (updated in place)."""
+        _kernels.foh_step(self.x, np.asarray(u_start, dtype=float),
+                          np.asarray(u_end, dtype=float), self._a, self._b0, self._b1)
         return self.x
 
 
@@ -85,7 +89,7 @@ class Excitation:
 
 
 #: Default cap on the rank of `LowRankPSD` before it truncates.
-MAX_RANK = 20
+MAX_RANK = 28
 
 #: Relative eigenvalue threshold that defines the excited rank reported by `Excitation`.
 RANK_RTOL = 1e-12
@@ -217,85 +221,42 @@ class LowRankScheme:
             self._truncate()
         elif self._sigma < 1e-100:
             self._rescale()
-        r = self.rank
-        u = self._u[:r]
-        self._sigma *= self._a
-        sigma = self._sigma
-        inv = self._w / sigma
-        self._q += (inv * y)[:, None] * s_f
-        norm_s = float(np.sqrt(s_f @ s_f))
-        if norm_s > 0.0:
-            c = u @ s_f
-            v = s_f - c @ u
-            rho = float(np.sqrt(v @ v))
-            append = rho > 1e-12 * norm_s
-            if append:  # a second Gram-Schmidt pass keeps U orthonormal to round-off
-                c2 = u @ v
-                v -= c2 @ u
-                c += c2
-                rho = float(np.sqrt(v @ v))
-            # [H; M] += w [y; c] c^T (H = U Q gets w y c^T, M gets w c c^T).
-            self._hm[:3 + r, :r] += (inv * np.concatenate([y, c]))[:, None] * c
-            if append:
-                q = v / rho
-                self._u[r] = q
-                hm = self._hm
-                hm[3:3 + r, r] = hm[3 + r, :r] = (inv * rho) * c
-                hm[3 + r, r] = inv * rho * rho
-                hm[:3, r] = self._q @ q
-                self._g[:, r] = self._wt @ q
-                self._omega[:, r] = 0.0
-                self.rank = r = r + 1
-        # U L = M U W_hat - U Q with U W_hat = G + Omega; L itself needs one pass.
-        pw = (self._g[:, :r] + self._omega[:, :r]) @ self._hm[3:3 + r, :r]
-        self._ell[:, :r] = sigma * (pw - self._hm[:3, :r])
-        leak = self._leak  # sigma (pw U - Q~), in place: no (3, h) temporaries
-        np.matmul(pw, self._u[:r], out=leak)
-        leak -= self._q
-        leak *= sigma
-        return leak.T
+        self.rank, self._sigma = _kernels.lowrank_update(
+            self._u, self._hm, self._g, self._omega, self._ell, self._q, self._wt, self._leak,
+            self.rank, self._sigma, np.ascontiguousarray(s_f, dtype=float),
+            np.asarray(y, dtype=float), self._a, self._w,
+        )
+        return self._leak.T
 
     def _truncate(self) -> None:
+        """Diagonalise M and keep the directions above rtol * lambda_max (at least one row
+        is freed: if none is below, the weakest is dropped, an inexact step that happens
+        only when the numerical rank exceeds max_rank)."""
         self._rescale()
         r = self.rank
-        u = self._u[:r]
-        self._wt += self._omega[:, :r] @ u  # flush Omega into W before U changes
-        self._omega[:] = 0.0
         lam, vec = np.linalg.eigh(self._hm[3:3 + r, :r])
         keep = lam > self.rtol * max(lam[-1], 0.0)
-        if np.all(keep):  # no room: drop the weakest direction (not exact; rank > max_rank)
+        if np.all(keep):
             keep[0] = False
-        lam = lam[keep]
-        k = lam.size
-        self._u[:k] = np.ascontiguousarray(vec[:, keep].T) @ u
-        self._u[k:] = 0.0
-        self._hm[:] = 0.0
-        self._hm[3:3 + k, :k] = np.diag(lam)
-        self._hm[:3, :k] = self._q @ self._u[:k].T
-        self._g[:, :k] = self._wt @ self._u[:k].T
-        wt = self._wt.ravel()
-        self._w_sq = float(wt @ wt)
-        self.rank = k
+        self._w_sq = _kernels.lowrank_flush_rotate(
+            self._u, self._omega, self._wt, self._q, self._g, self._hm, r,
+            np.ascontiguousarray(vec[:, keep]), np.ascontiguousarray(lam[keep]),
+        )
+        self.rank = int(np.count_nonzero(keep))
 
     def estimate_then_adapt(
         self, s_bar: np.ndarray, e: np.ndarray, gain: float, c: float, eps: float,
         block: slice | None = None,
     ) -> np.ndarray:
         """Return W_hat[block]^T s_bar, then take one Euler step of the adaptive law."""
-        r = self.rank
-        b = _block(block, self.size)
-        us = self._u[:r, b] @ s_bar
-        w_s = self._wt[:, b] @ s_bar
-        estimate = w_s + self._omega[:, :r] @ us
-        # P^T L = U^T M (U L): its coordinates in the rows of U go into Omega.
-        self.leak_norms = _row_norms(self._leak)
-        scale = (gain * c * self._sigma) / (self.leak_norms + eps)
-        self._omega[:, :r] -= scale[:, None] * (self._ell[:, :r] @ self._hm[3:3 + r, :r])
-        ge = gain * e
-        self._wt[:, b] += ge[:, None] * s_bar
-        self._g[:, :r] += ge[:, None] * us
-        # |W|^2 after W[:, b] += ge s^T, without another pass over W.
-        self._w_sq += 2.0 * float(ge @ w_s) + float(ge @ ge) * float(s_bar @ s_bar)
+        b0 = 0 if block is None else _block(block, self.size).start
+        estimate = np.empty(3)
+        self.leak_norms = np.empty(3)
+        self._w_sq += _kernels.lowrank_adapt(
+            self._u, self._hm, self._g, self._omega, self._ell, self._wt, self._leak,
+            self.rank, self._sigma, np.ascontiguousarray(s_bar, dtype=float), b0,
+            np.asarray(e, dtype=float), gain, c, eps, estimate, self.leak_norms,
+        )
         return estimate
 
     @property
@@ -343,15 +304,11 @@ def _decay(delta: float, dt: float) -> tuple[float, float]:
     return a, (1.0 - a) / delta
 
 
-#: Below this size the dense P is as fast as the low-rank one (h = 125 for S2).
-DENSE_BELOW = 256
-
-
 def EstimationErrorScheme(  # noqa: N802 - a factory that reads as the paper's name
     size: int, delta: float, dt: float, *, fast: bool = True
 ) -> DenseScheme | LowRankScheme:
     """The scheme of eqs. (13)-(15) for regressors of dimension ``size``: `LowRankScheme`
-    when ``fast`` and size >= 256, else `DenseScheme`.
+    (compiled kernels) when ``fast``, else the textbook `DenseScheme` (numpy, the oracle).
 
     Interface: ``update(s_f, y) -> L`` advances P_dot = -delta P + s_f s_f^T and
     Q_dot_i = -delta Q_i + s_f y_i (P(0) = Q(0) = 0) and returns L = P W_hat - Q (h, 3);
@@ -362,6 +319,6 @@ def EstimationErrorScheme(  # noqa: N802 - a factory that reads as the paper's n
     """
     if size < 1:
         raise ValueError(f"regressor size must be positive, got {size}")
-    if fast and size >= DENSE_BELOW:
-        return LowRankScheme(size, delta, dt)
+    if fast and size >= 2:
+        return LowRankScheme(size, delta, dt, max_rank=min(MAX_RANK, size))
     return DenseScheme(size, delta, dt)

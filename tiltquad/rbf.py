@@ -20,6 +20,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import qmc
 
+from . import _kernels
+
 
 @dataclass(frozen=True)
 class RBFNetwork:
@@ -55,6 +57,13 @@ class RBFNetwork:
         object.__setattr__(self, "_a", 2.0 * self.centres * inv_s2[:, None])
         object.__setattr__(self, "_b", -np.sum(self.centres**2, axis=1) * inv_s2)
         object.__setattr__(self, "_inv_s2", inv_s2)
+        # For the compiled kernel: one block, |x|^2 as the last input.
+        object.__setattr__(self, "_a_t", np.ascontiguousarray(
+            np.hstack([self._a, -inv_s2[:, None]]).T))
+        object.__setattr__(self, "_idx", np.arange(d, dtype=np.int64))
+        object.__setattr__(self, "_starts", np.zeros(1, dtype=np.int64))
+        object.__setattr__(self, "_row_lo", np.zeros(d + 1, dtype=np.int64))
+        object.__setattr__(self, "_row_hi", np.full(d + 1, m, dtype=np.int64))
 
     @property
     def size(self) -> int:
@@ -93,9 +102,13 @@ class RBFNetwork:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """S(x) for one input x of shape (d,) -> (m,), or a batch (N, d) -> (N, m)."""
-        xn = (np.asarray(x, dtype=float) - self._mid) * self._inv_half
-        if xn.ndim == 1:
-            return np.exp(self._a @ xn + self._b - (xn @ xn) * self._inv_s2)
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            out = np.empty(self.size)
+            _kernels.rbf_bank(x, self._idx, self._mid, self._inv_half, self._starts,
+                              self._a_t, self._row_lo, self._row_hi, self._b, out)
+            return out
+        xn = (x - self._mid) * self._inv_half
         sq = np.sum(xn * xn, axis=1)
         return np.exp(xn @ self._a.T + self._b - sq[:, None] * self._inv_s2)
 
@@ -128,20 +141,27 @@ class RBFBank:
                     f"network {k} has {net.input_dim} inputs but {len(idx)} indices were given"
                 )
         self.networks = list(networks)
-        self._idx = np.concatenate([np.asarray(i, dtype=int) for i in indices])
+        self._idx = np.concatenate([np.asarray(i, dtype=np.int64) for i in indices])
         self._mid = np.concatenate([n._mid for n in networks])
         self._inv_half = np.concatenate([n._inv_half for n in networks])
         dims = [n.input_dim for n in networks]
-        self._starts = np.cumsum([0] + dims[:-1])
+        self._starts = np.cumsum([0] + dims[:-1]).astype(np.int64)
         total_in, total_out, nk = sum(dims), sum(n.size for n in networks), len(networks)
         a = np.zeros((total_out, total_in + nk))
+        row_lo = np.zeros(total_in + nk, dtype=np.int64)
+        row_hi = np.zeros(total_in + nk, dtype=np.int64)
         row = col = 0
         for k, net in enumerate(networks):
-            a[row:row + net.size, col:col + net.input_dim] = net._a
-            a[row:row + net.size, total_in + k] = -net._inv_s2
+            rows = slice(row, row + net.size)
+            a[rows, col:col + net.input_dim] = net._a
+            a[rows, total_in + k] = -net._inv_s2
+            row_lo[col:col + net.input_dim] = row_lo[total_in + k] = row
+            row_hi[col:col + net.input_dim] = row_hi[total_in + k] = row + net.size
             row += net.size
             col += net.input_dim
         self._a = a
+        self._a_t = np.ascontiguousarray(a.T)
+        self._row_lo, self._row_hi = row_lo, row_hi
         self._b = np.concatenate([n._b for n in networks])
         self.sizes = [n.size for n in networks]
 
@@ -152,6 +172,13 @@ class RBFBank:
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         """The stacked regressor for one input vector v, shape (sum m_k,)."""
+        out = np.empty(self._b.size)
+        _kernels.rbf_bank(np.asarray(v, dtype=float), self._idx, self._mid, self._inv_half,
+                          self._starts, self._a_t, self._row_lo, self._row_hi, self._b, out)
+        return out
+
+    def reference(self, v: np.ndarray) -> np.ndarray:
+        """The same in numpy (a test oracle), shape (sum m_k,)."""
         xn = (v[self._idx] - self._mid) * self._inv_half
         sq = np.add.reduceat(xn * xn, self._starts)
         return np.exp(self._a @ np.concatenate([xn, sq]) + self._b)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import frames
+from .. import _kernels, frames
 from ..estimation import EstimationErrorScheme, Excitation, FirstOrderFilter
 from ..state import VehicleParams
 from ..trajectories import RefSample
@@ -51,6 +51,7 @@ class RotationalAFTNC(_Subsystem):
         self._c_s = np.concatenate([np.full(m, 1.0 / ell), np.zeros(2 * m)])
         self._c_f = np.concatenate([np.full(m, -1.0 / ell), np.ones(m), -np.ones(m)])
         self._s11_mask = np.concatenate([np.ones(m), np.zeros(2 * m)])
+        self._s1f = np.zeros(3 * m)
         super().__init__(gains, dt)
 
     def reset(self) -> None:
@@ -77,7 +78,8 @@ class RotationalAFTNC(_Subsystem):
             self._fs.step(s1_prev, s1)
             # tau_b is held over the step; the generalised tau = R1^T tau_b moves with eta.
             self._ftau.step(tau_prev, r1.T @ tau_b_prev)
-        self.scheme.update(self._c_s * s1 + self._c_f * self._fs.x, self._ftau.x)
+        _kernels.combine(self._c_s, s1, self._c_f, self._fs.x, self._s1f)
+        self.scheme.update(self._s1f, self._ftau.x)
         # Adaptive law (30): dW_ci = Gamma (S1bar z2i - c P^T L_i / |L_i|), S1bar = [0; 0; S13];
         # the estimate W_hat^T S1bar of F13 uses the weights before the step.
         z2a = np.array(z2)

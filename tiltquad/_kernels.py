@@ -1,0 +1,252 @@
+"""Compiled (numba) kernels of the per-step hot paths: the low-rank estimation scheme of
+`tiltquad.estimation` and the stacked RBF bank of `tiltquad.rbf`.
+
+Why: one control step of AFTNC makes about a hundred numpy calls on small arrays, and on a
+shared 2-core machine each costs 2-5 us of interpreter and dispatch overhead, far more than
+the arithmetic. These kernels do the same arithmetic in loops, in one call each. They are
+checked against the numpy/dense oracles in the tests (agreement to round-off).
+
+Compiled on first use and cached next to this file (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=True)
+def lowrank_update(u, hm, g, omega, ell, q, wt, leak, rank, sigma, s, y, a, w):
+    """One step of P = U^T M U (rank r), Q and L for `LowRankScheme.update`; in place.
+
+    Shapes: u (R, h), hm (3 + R, R) = [H; M] / sigma, g, omega, ell (3, R), q, wt, leak
+    (3, h), s (h,), y (3,). Returns the new (rank, sigma)."""
+    big_r, h = u.shape
+    r = rank
+    sigma = sigma * a
+    inv = w / sigma
+    for i in range(3):
+        ci = inv * y[i]
+        for j in range(h):
+            q[i, j] += ci * s[j]
+    norm_s = 0.0
+    for j in range(h):
+        norm_s += s[j] * s[j]
+    norm_s = math.sqrt(norm_s)
+    if norm_s > 0.0:
+        c = np.zeros(r)
+        for k in range(r):
+            acc = 0.0
+            for j in range(h):
+                acc += u[k, j] * s[j]
+            c[k] = acc
+        v = s.copy()
+        for k in range(r):
+            ck = c[k]
+            for j in range(h):
+                v[j] -= ck * u[k, j]
+        rho = 0.0
+        for j in range(h):
+            rho += v[j] * v[j]
+        rho = math.sqrt(rho)
+        append = rho > 1e-12 * norm_s and r < big_r
+        if append:  # second Gram-Schmidt pass keeps U orthonormal to round-off
+            for k in range(r):
+                acc = 0.0
+                for j in range(h):
+                    acc += u[k, j] * v[j]
+                c[k] += acc
+                for j in range(h):
+                    v[j] -= acc * u[k, j]
+            rho = 0.0
+            for j in range(h):
+                rho += v[j] * v[j]
+            rho = math.sqrt(rho)
+        # [H; M] += w [y; c] c^T
+        for k in range(r):
+            ck = inv * c[k]
+            for i in range(3):
+                hm[i, k] += inv * y[i] * c[k]
+            for l in range(r):
+                hm[3 + l, k] += c[l] * ck
+        if append:
+            for j in range(h):
+                u[r, j] = v[j] / rho
+            for k in range(r):
+                hm[3 + k, r] = hm[3 + r, k] = inv * rho * c[k]
+            hm[3 + r, r] = inv * rho * rho
+            for i in range(3):
+                aq = 0.0
+                aw = 0.0
+                for j in range(h):
+                    aq += q[i, j] * u[r, j]
+                    aw += wt[i, j] * u[r, j]
+                hm[i, r] = aq
+                g[i, r] = aw
+                omega[i, r] = 0.0
+            r += 1
+    # U L = M (G + Omega) - H (times sigma), then L = sigma (pw U - Q~)
+    pw = np.zeros((3, r))
+    for i in range(3):
+        for k in range(r):
+            acc = 0.0
+            for l in range(r):
+                acc += (g[i, l] + omega[i, l]) * hm[3 + l, k]
+            pw[i, k] = acc
+            ell[i, k] = sigma * (acc - hm[i, k])
+    for j in range(h):
+        leak[0, j] = -q[0, j]
+        leak[1, j] = -q[1, j]
+        leak[2, j] = -q[2, j]
+    for k in range(r):  # one pass over U (row by row, contiguous) for all three columns
+        p0, p1, p2 = pw[0, k], pw[1, k], pw[2, k]
+        for j in range(h):
+            ukj = u[k, j]
+            leak[0, j] += p0 * ukj
+            leak[1, j] += p1 * ukj
+            leak[2, j] += p2 * ukj
+    for j in range(h):
+        leak[0, j] *= sigma
+        leak[1, j] *= sigma
+        leak[2, j] *= sigma
+    return r, sigma
+
+
+@njit(cache=True, fastmath=True)
+def lowrank_adapt(u, hm, g, omega, ell, wt, leak, rank, sigma, s_bar, b0, e, gain, c, eps,
+                  out_estimate, out_norms):
+    """`LowRankScheme.estimate_then_adapt` in place: the estimate W_hat[b]^T s_bar (into
+    out_estimate (3,)), the leak norms (into out_norms (3,)), then one step of the adaptive
+    law. The block is rows b0 .. b0 + len(s_bar). Returns the change of |W|^2."""
+    r = rank
+    m = s_bar.shape[0]
+    h = u.shape[1]
+    us = np.zeros(r)
+    for k in range(r):
+        acc = 0.0
+        for j in range(m):
+            acc += u[k, b0 + j] * s_bar[j]
+        us[k] = acc
+    ss = 0.0
+    for j in range(m):
+        ss += s_bar[j] * s_bar[j]
+    d_sq = 0.0
+    for i in range(3):
+        w_s = 0.0
+        for j in range(m):
+            w_s += wt[i, b0 + j] * s_bar[j]
+        est = w_s
+        for k in range(r):
+            est += omega[i, k] * us[k]
+        out_estimate[i] = est
+        nl = 0.0
+        for j in range(h):
+            nl += leak[i, j] * leak[i, j]
+        nl = math.sqrt(nl)
+        out_norms[i] = nl
+        scale = gain * c * sigma / (nl + eps)
+        # Omega -= scale (U L) M
+        for k in range(r):
+            acc = 0.0
+            for l in range(r):
+                acc += ell[i, l] * hm[3 + l, k]
+            omega[i, k] -= scale * acc
+        ge = gain * e[i]
+        for j in range(m):
+            wt[i, b0 + j] += ge * s_bar[j]
+        for k in range(r):
+            g[i, k] += ge * us[k]
+        d_sq += 2.0 * ge * w_s + ge * ge * ss
+    return d_sq
+
+
+@njit(cache=True, fastmath=True)
+def lowrank_flush_rotate(u, omega, wt, q, g, hm, rank, vec, lam):
+    """The truncation of `LowRankScheme` after the eigendecomposition M = V diag(lam) V^T
+    (vec (r, k): the kept eigenvectors, lam (k,)): flush Omega into W, rotate U to the kept
+    eigenvectors, reset M = diag(lam) and rebuild G = U W, H = U Q. In place; returns |W|^2.
+    hm must already hold the unscaled [H; M] (sigma = 1)."""
+    r = rank
+    h = u.shape[1]
+    k_new = lam.shape[0]
+    # W += Omega U (one pass over U for the three rows)
+    for k in range(r):
+        o0, o1, o2 = omega[0, k], omega[1, k], omega[2, k]
+        for j in range(h):
+            ukj = u[k, j]
+            wt[0, j] += o0 * ukj
+            wt[1, j] += o1 * ukj
+            wt[2, j] += o2 * ukj
+    new = np.zeros((k_new, h))
+    for m in range(k_new):
+        for k in range(r):
+            vkm = vec[k, m]
+            for j in range(h):
+                new[m, j] += vkm * u[k, j]
+    u[:, :] = 0.0
+    u[:k_new, :] = new
+    omega[:, :] = 0.0
+    hm[:, :] = 0.0
+    g[:, :] = 0.0
+    for m in range(k_new):
+        hm[3 + m, m] = lam[m]
+        g0 = g1 = g2 = h0 = h1 = h2 = 0.0
+        for j in range(h):
+            umj = u[m, j]
+            g0 += wt[0, j] * umj
+            g1 += wt[1, j] * umj
+            g2 += wt[2, j] * umj
+            h0 += q[0, j] * umj
+            h1 += q[1, j] * umj
+            h2 += q[2, j] * umj
+        g[0, m], g[1, m], g[2, m] = g0, g1, g2
+        hm[0, m], hm[1, m], hm[2, m] = h0, h1, h2
+    w_sq = 0.0
+    for i in range(3):
+        for j in range(h):
+            w_sq += wt[i, j] * wt[i, j]
+    return w_sq
+
+
+@njit(cache=True, fastmath=True)
+def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
+    """The stacked Gaussian regressor of `tiltquad.rbf.RBFBank` into out (n,):
+    x = (v[idx] - mid) * inv_half, block norms |x_k|^2 appended (xa), then
+    out = exp(A xa + b) with A given transposed (a_t, (cols, n)) and, per column, the rows
+    [row_lo, row_hi) where it is non-zero (A is block diagonal: each network sees its inputs)."""
+    d = idx.shape[0]
+    nk = starts.shape[0]
+    xa = np.zeros(d + nk)
+    for i in range(d):
+        xa[i] = (v[idx[i]] - mid[i]) * inv_half[i]
+    for k in range(nk):
+        end = starts[k + 1] if k + 1 < nk else d
+        acc = 0.0
+        for i in range(starts[k], end):
+            acc += xa[i] * xa[i]
+        xa[d + k] = acc
+    n = out.shape[0]
+    for row in range(n):
+        out[row] = b[row]
+    for col in range(a_t.shape[0]):
+        x = xa[col]
+        for row in range(row_lo[col], row_hi[col]):
+            out[row] += a_t[col, row] * x
+    for row in range(n):
+        out[row] = math.exp(out[row])
+
+
+@njit(cache=True)
+def foh_step(x, u0, u1, a, b0, b1):
+    """x <- a x + b0 u0 + b1 u1 in place (`tiltquad.estimation.FirstOrderFilter.step`)."""
+    for i in range(x.shape[0]):
+        x[i] = a * x[i] + b0 * u0[i] + b1 * u1[i]
+
+
+@njit(cache=True)
+def combine(c_s, s, c_f, x, out):
+    """out = c_s * s + c_f * x element-wise (the filtered regressor S1f of (25), (27))."""
+    for i in range(out.shape[0]):
+        out[i] = c_s[i] * s[i] + c_f[i] * x[i]
