@@ -31,7 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from . import frames
+from . import _kernels, frames
 from .state import State, VehicleParams, Wrench
 from .uncertainty import Sinusoids, Uncertainty
 
@@ -77,12 +77,10 @@ def _body_rates(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
                      -sf * dtheta + cf * ct * dpsi])
 
 
-def _columns(s: Sinusoids) -> tuple[tuple[float, float, float, float], ...]:
-    """Per axis (mean, amplitude, omega, phase) as floats."""
-    return tuple(
-        tuple(float(v) for v in axis)
-        for axis in zip(s.mean, s.amplitude, s.omega, s.phase)
-    )
+def _columns(s: Sinusoids) -> np.ndarray:
+    """Per axis (mean, amplitude, omega, phase), shape (3, 4)."""
+    return np.ascontiguousarray(
+        np.array([s.mean, s.amplitude, s.omega, s.phase], dtype=float).T)
 
 
 class PaperPlant:
@@ -113,13 +111,12 @@ class PaperPlant:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
         self.params = params
         self.uncertainty = unc = uncertainty if uncertainty is not None else Uncertainty()
-        # Scalar copies for the hot path of `derivative`.
-        self._mass = float(params.mass)
-        self._g = tuple(float(v) for v in params.gravity)
-        self._i0 = tuple(float(v) for v in params.inertia)
-        self._inertia = _columns(unc.inertia_variation)
-        self._gdamp = _columns(unc.rot_damping)
-        self._ddamp = _columns(unc.trans_damping)
+        # The constants of the compiled right-hand side (`_kernels.paper_rhs`).
+        self._consts = (
+            float(params.mass), np.asarray(params.gravity, dtype=float),
+            np.asarray(params.inertia, dtype=float), _columns(unc.inertia_variation),
+            _columns(unc.rot_damping), _columns(unc.trans_damping),
+        )
         self.dt = float(dt)
         self.substeps = int(substeps)
         self._x0 = np.zeros(12)
@@ -149,66 +146,22 @@ class PaperPlant:
         eq. (3) is evaluated in its Newton-Euler form, I omega_dot + omega x I omega =
         tau_b + tau_f^b with omega = R1 eta_dot, then eta_ddot = R1^-1 (omega_dot - R1_dot
         eta_dot). For a frozen inertia this is the same equation as J eta_ddot + C eta_dot =
-        R1^T (tau_b + tau_f^b) (the tests check it against `frames.inertia_and_coriolis`), in
-        scalar arithmetic because RK4 calls it four times a step.
+        R1^T (tau_b + tau_f^b) (the tests check it against `frames.inertia_and_coriolis`),
+        compiled (`tiltquad._kernels.paper_rhs`) because RK4 calls it four times a step.
         """
-        return np.array(
-            self._rhs(t, list(x), tuple(wrench.force.tolist()), tuple(wrench.torque.tolist()))
-        )
-
-    def _rhs(self, t: float, x: list[float], force: tuple, torque: tuple) -> list[float]:
-        _, _, _, vx, vy, vz, phi, theta, psi, dphi, dtheta, dpsi = x
-        ux, uy, uz = force
-        tx, ty, tz = torque
-        sin, cos = math.sin, math.cos
-        sf, cf, st, ct, sp, cp = sin(phi), cos(phi), sin(theta), cos(theta), sin(psi), cos(psi)
-        ix, iy, iz = (
-            n + mu + a * sin(w * t + ph) for n, (mu, a, w, ph) in zip(self._i0, self._inertia)
-        )
-        gx, gy, gz = (m + a * sin(w * t + ph) for m, a, w, ph in self._gdamp)
-        dx, dy, dz = (m + a * sin(w * t + ph) for m, a, w, ph in self._ddamp)
-        # Body rates, eq. (2), and body-frame damping (Table 1).
-        p = dphi - st * dpsi
-        q = cf * dtheta + sf * ct * dpsi
-        r = -sf * dtheta + cf * ct * dpsi
-        wp = (tx - gx * abs(p) * p - (iz - iy) * q * r) / ix
-        wq = (ty - gy * abs(q) * q - (ix - iz) * r * p) / iy
-        wr = (tz - gz * abs(r) * r - (iy - ix) * p * q) / iz
-        # Subtract R1_dot eta_dot, then apply R1^-1.
-        b0 = wp + ct * dtheta * dpsi
-        b1 = wq + sf * dphi * dtheta - (cf * ct * dphi - sf * st * dtheta) * dpsi
-        b2 = wr + cf * dphi * dtheta + (sf * ct * dphi + cf * st * dtheta) * dpsi
-        tt = st / ct
-        # World force: R_E2B^T u + F_g + F_f (Table 2), eq. (1).
-        fx = ct * cp * ux + (-cf * sp + sf * st * cp) * uy + (sf * sp + cf * st * cp) * uz
-        fy = ct * sp * ux + (cf * cp + sf * st * sp) * uy + (-sf * cp + cf * st * sp) * uz
-        fz = -st * ux + sf * ct * uy + cf * ct * uz
-        m = self._mass
-        return [
-            vx, vy, vz,
-            (fx - dx * abs(vx) * vx) / m + self._g[0],
-            (fy - dy * abs(vy) * vy) / m + self._g[1],
-            (fz - dz * abs(vz) * vz) / m + self._g[2],
-            dphi, dtheta, dpsi,
-            b0 + sf * tt * b1 + cf * tt * b2,
-            cf * b1 - sf * b2,
-            (sf * b1 + cf * b2) / ct,
-        ]
+        out = np.empty(12)
+        _kernels.paper_rhs(t, np.asarray(x, dtype=float), wrench.force, wrench.torque,
+                           *self._consts, out)
+        return out
 
     def step(self, command: Wrench) -> State:
         """Hold the body wrench ``command`` over one control period; returns the new state."""
-        h = self.dt / self.substeps
-        x, t, rhs = self.x.tolist(), self.t, self._rhs
-        u, tau = tuple(command.force.tolist()), tuple(command.torque.tolist())
-        for _ in range(self.substeps):
-            k1 = rhs(t, x, u, tau)
-            k2 = rhs(t + h / 2, [a + h / 2 * b for a, b in zip(x, k1)], u, tau)
-            k3 = rhs(t + h / 2, [a + h / 2 * b for a, b in zip(x, k2)], u, tau)
-            k4 = rhs(t + h, [a + h * b for a, b in zip(x, k3)], u, tau)
-            x = [a + h / 6 * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
-            t += h
+        _kernels.paper_rk4(self.x, self.t, self.dt / self.substeps, self.substeps,
+                           np.asarray(command.force, dtype=float),
+                           np.asarray(command.torque, dtype=float), *self._consts)
         self._steps += 1
-        self.x, self.t = np.array(x), self._steps * self.dt
+        self.t = self._steps * self.dt
+        return self.state
         return self.state
 
 
