@@ -509,3 +509,20 @@ def test_plant_protocol_attributes() -> None:
     assert plant.servo.shape == plant.push.shape == plant.thrust.shape == (4,)
     assert plant.quat.shape == (4,)
     assert plant.achieved_wrench().shape == (6,)
+
+
+def test_batched_wrenches_match_achieved_wrench():
+    from tiltquad.model import wrenches_from_angles
+
+    plant = MujocoPlant()
+    rng = np.random.default_rng(11)
+    rows = []
+    for _ in range(5):
+        cmd = ActuatorCommand(rng.uniform(-1, 1, 4), rng.uniform(-1, 1, 4),
+                              rng.uniform(300, 1100, 4))
+        for _ in range(20):
+            plant.step(cmd)
+        rows.append((plant.servo, plant.push, plant.thrust, plant.achieved_wrench()))
+    servo, push, thrust, expected = (np.array(c) for c in zip(*rows))
+    np.testing.assert_allclose(wrenches_from_angles(plant.geometry, servo, push, thrust),
+                               expected, rtol=1e-12, atol=1e-12)

@@ -480,3 +480,16 @@ def thrust_vectors_from_angles(
     return magnitude[:, None] * np.column_stack(
         [np.sin(beta), -np.sin(alpha) * np.cos(beta), np.cos(alpha) * np.cos(beta)]
     )
+
+
+def wrenches_from_angles(
+    geometry: RotorGeometry, servo: np.ndarray, push: np.ndarray, thrust: np.ndarray
+) -> np.ndarray:
+    """Body wrenches [u; tau_b] of many actuator states at once: servo, push (rad) and thrust
+    (N) of shape (N, n) -> (N, 6), N and N m (the batched `thrust_vectors_from_angles`
+    followed by `wrench_map`; for evaluating a whole flight log after the fact)."""
+    alpha, beta, magnitude = (np.asarray(x, dtype=float) for x in (servo, push, thrust))
+    f = magnitude[..., None] * np.stack(
+        [np.sin(beta), -np.sin(alpha) * np.cos(beta), np.cos(alpha) * np.cos(beta)], axis=-1
+    )
+    return f.reshape(f.shape[0], -1) @ wrench_map(geometry).T

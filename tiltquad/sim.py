@@ -214,7 +214,6 @@ def simulate(
                 log.thrust[k] = plant.thrust
                 # The command issued at this step (the plant's is still the previous one).
                 log.rotor_speed[k] = previous.rotor_speed if allocator is not None else 0.0
-                log.wrench_achieved[k] = plant.achieved_wrench()
                 if status == "completed" and plant.touching_floor():
                     status = "floor"
                     message = f"the vehicle touched the floor at t = {state.t:.3f} s"
@@ -229,6 +228,14 @@ def simulate(
                 progress(k + 1)
     if k < steps:
         _truncate_log(log, k + 1)
+    if mujoco_run:
+        if allocator is not None:  # A f of the measured gimbal angles and actual thrusts
+            from .model import wrenches_from_angles
+
+            log.wrench_achieved[:] = wrenches_from_angles(plant.geometry, log.servo, log.push,
+                                                          log.thrust)
+        else:  # ideal-wrench mode: the wrench applied is the one commanded
+            log.wrench_achieved[:] = np.hstack([log.force, log.torque])
     log.f13_true[:] = true_f13(log.t, log.eta, log.eta_dot, log.alpha1, log.alpha1_dot,
                                params, unc)
     log.f2_true[:] = true_f2(log.t, log.xi_dot, log.alpha2_dot, params, unc)
