@@ -123,3 +123,22 @@ def test_applied_wrench_feeds_the_filters_and_holds_the_integrals():
     b.update(s, PAPER_REFERENCE)
     assert np.abs(a.rotational.scheme.leak - b.rotational.scheme.leak).max() > 1e-6
     assert np.abs(a.translational.scheme.leak - b.translational.scheme.leak).max() > 1e-6
+
+
+def test_anc_weights_follow_the_sigma_modification_law():
+    # dW = Gamma (S1bar z2 - c W), Euler step: check one step against the formula in numpy.
+    ctrl = make_controller("anc", PARAMS)
+    rot = ctrl.rotational
+    rng = np.random.default_rng(4)
+    rot.w13[:] = rng.normal(size=rot.w13.shape)
+    before = rot.w13.copy()
+    eta, eta_dot = np.array([0.2, -0.1, 0.3]), np.array([0.5, 0.1, -0.2])
+    s = State(0.0, np.zeros(3), np.zeros(3), eta, eta_dot, frames.r1(eta) @ eta_dot)
+    out = ctrl.update(s, PAPER_REFERENCE)
+    alpha, alpha_dot = out.rotational.alpha, out.rotational.alpha_dot
+    s13 = rot.net13(np.concatenate([eta[:2], eta_dot, alpha, alpha_dot]))
+    z2 = out.rotational.error2
+    np.testing.assert_allclose(out.rotational.estimate, before.T @ s13, rtol=1e-12)
+    g = RotationalGains()
+    np.testing.assert_allclose(
+        rot.w13, before + 1e-3 * g.gamma * (np.outer(s13, z2) - g.c * before), rtol=1e-12)

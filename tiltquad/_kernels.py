@@ -318,3 +318,22 @@ def paper_rk4(x, t, h, substeps, u, tau, mass, g, i0, inertia, gdamp, ddamp):
         for i in range(12):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         t += h
+
+
+@njit(cache=True, fastmath=True)
+def sigma_mod_step(w, s, e, gain, c, out_estimate):
+    """The ANC adaptive law (49), (50) in place: out_estimate = W^T s (3,), then
+    W <- W + gain (s e^T - c W) for W (m, 3), s (m,), e (3,)."""
+    m = w.shape[0]
+    e0, e1, e2 = 0.0, 0.0, 0.0
+    for j in range(m):
+        e0 += w[j, 0] * s[j]
+        e1 += w[j, 1] * s[j]
+        e2 += w[j, 2] * s[j]
+    out_estimate[0], out_estimate[1], out_estimate[2] = e0, e1, e2
+    keep = 1.0 - gain * c
+    g0, g1, g2 = gain * e[0], gain * e[1], gain * e[2]
+    for j in range(m):
+        w[j, 0] = keep * w[j, 0] + g0 * s[j]
+        w[j, 1] = keep * w[j, 1] + g1 * s[j]
+        w[j, 2] = keep * w[j, 2] + g2 * s[j]

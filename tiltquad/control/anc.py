@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import frames
+from .. import _kernels, frames
 from ..state import VehicleParams
 from ..trajectories import RefSample
 from .base import _Subsystem, gravity_term, torque_from_generalised
@@ -41,9 +41,9 @@ class RotationalANC(_Subsystem):
         z1, z2, alpha, alpha_dot = self._errors(eta, eta_dot, ref)
         s13 = self.net13(np.array(eta.tolist()[:2] + eta_dot.tolist() + alpha + alpha_dot))
         z2a = np.array(z2)
-        f13_hat = self.w13.T @ s13
+        f13_hat = np.empty(3)
+        _kernels.sigma_mod_step(self.w13, s13, z2a, self.dt * g.gamma, g.c, f13_hat)
         tau = np.array([-k3[i] * z2[i] - z1[i] for i in range(3)]) - f13_hat
-        self.w13 += (self.dt * g.gamma) * (s13[:, None] * z2a - g.c * self.w13)
         tau_b = torque_from_generalised(eta, tau)
         return SubsystemOutput(tau_b, tau, f13_hat, np.array(z1), z2a, np.array(alpha),
                                np.array(alpha_dot))
@@ -77,9 +77,9 @@ class TranslationalANC(_Subsystem):
         e1, e2, alpha, alpha_dot = self._errors(xi, xi_dot, ref)
         s2 = self.net(np.array([abs(v) * v for v in xi_dot.tolist()] + alpha_dot))
         e2a = np.array(e2)
-        f2_hat = self.w.T @ s2
+        f2_hat = np.empty(3)
+        _kernels.sigma_mod_step(self.w, s2, e2a, self.dt * g.gamma, g.c, f2_hat)
         v = np.array([-k3[i] * e2[i] - e1[i] for i in range(3)]) - self._g - f2_hat
         u = self.params.mass * (frames.rot_e2b(eta) @ v)
-        self.w += (self.dt * g.gamma) * (s2[:, None] * e2a - g.c * self.w)
         return SubsystemOutput(u, u, f2_hat, np.array(e1), e2a, np.array(alpha),
                                np.array(alpha_dot))
