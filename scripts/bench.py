@@ -1,11 +1,15 @@
 """tiltquad benchmarks: medians and ratios measured in one run, on this machine.
 
-    python scripts/bench.py [--only paper,estimator] [--duration 20]
+    python scripts/bench.py [--only paper,estimator,mujoco,allocation] [--duration 20]
 
 * paper: wall time of the paper's 20 s flight on the paper plant, AFTNC and ANC (m1 = 512,
-  m2 = 125), with the per-step cost of each part (controller, plant, logging).
+  m2 = 125), with the per-step cost of the controller and the plant.
 * estimator: per-step cost of the rotational estimation scheme (P1 is 1536 x 1536), fast
   (low-rank) against dense, replaying the same recorded inputs from a real flight.
+* mujoco: the 20 s flight in MuJoCo through the allocator, AFTNC and ANC, including writing
+  the Rerun log; per-step split of controller, allocation and plant.
+* allocation: median and p99 per call of the allocator's fast path and QP path
+  (scripts/bench_allocation.py).
 
 Timings are medians over repeated calls; the machine is shared, so compare ratios measured
 in the same run rather than numbers across runs.
@@ -92,9 +96,65 @@ def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
     print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x")
 
 
+def bench_mujoco(duration: float) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from tiltquad.allocation import Allocator
+    from tiltquad.mujoco_plant import ActuatorCommand, MujocoPlant
+    from tiltquad.rerun_log import write_rrd
+
+    print(f"== MuJoCo plant through the allocator, {duration:g} s flight, with the Rerun log ==")
+    plant = MujocoPlant()
+    allocator = Allocator(plant.model)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("aftnc", "anc"):
+            start = time.perf_counter()
+            log = simulate(plant, make_controller(name, plant.params), duration,
+                           allocator=allocator, plant_name="mujoco")
+            write_rrd(log, Path(tmp) / f"{name}.rrd", geometry=plant.geometry)
+            wall = time.perf_counter() - start
+            print(f"{name:6s} wall {wall:6.2f} s   {log.duration_s / wall:5.2f}x real time "
+                  f"(flight {log.wall_s:.2f} s + log {wall - log.wall_s:.2f} s)   "
+                  f"status {log.status}")
+    for name in ("aftnc", "anc"):
+        ctrl = make_controller(name, plant.params)
+        s, previous = plant.reset(), None
+        tc, ta, tp = [], [], []
+        with threadpool_limits(1):
+            for _ in range(2000):
+                t0 = time.perf_counter_ns()
+                out = ctrl.update(s, PAPER_REFERENCE)
+                t1 = time.perf_counter_ns()
+                previous = allocator.allocate(out.wrench.as_vector(), previous)
+                cmd = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
+                t2 = time.perf_counter_ns()
+                s = plant.step(cmd)
+                tc.append(t1 - t0)
+                ta.append(t2 - t1)
+                tp.append(time.perf_counter_ns() - t2)
+        print(f"{name:6s} per step, median: controller {statistics.median(tc) / 1e3:6.1f} us, "
+              f"allocation + command {statistics.median(ta) / 1e3:5.1f} us, "
+              f"MuJoCo plant {statistics.median(tp) / 1e3:5.1f} us")
+
+
+def bench_allocation() -> None:
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import bench_allocation
+
+    print("== allocation (scripts/bench_allocation.py), per call incl. Python overhead ==")
+    results = bench_allocation.run()
+    for name, r in results.items():
+        print(f"{name:34s} {r['calls']:7d} calls   median {r['median_us']:7.1f} us   "
+              f"p99 {r['p99_us']:7.1f} us")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="paper,estimator")
+    parser.add_argument("--only", default="paper,estimator,mujoco,allocation")
     parser.add_argument("--duration", type=float, default=20.0)
     args = parser.parse_args()
     parts = set(args.only.split(","))
@@ -102,6 +162,10 @@ def main() -> None:
         bench_paper(args.duration)
     if "estimator" in parts:
         bench_estimator()
+    if "mujoco" in parts:
+        bench_mujoco(args.duration)
+    if "allocation" in parts:
+        bench_allocation()
 
 
 if __name__ == "__main__":
