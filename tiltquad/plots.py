@@ -99,3 +99,41 @@ def paper_figures(logs: list[FlightLog], out_dir: str | Path) -> list[Path]:
     _norm(logs, "w_b_norm", "|W_b|", "Translational NN weights (Fig. 9)", paths[6])
     _norm(logs, "l2_norm", "|L2|", "Translational leakage term L2 (Fig. 10)", paths[7])
     return paths
+
+
+def flight_figure(log: FlightLog, path: str | Path) -> Path:
+    """One summary figure of a flight (PNG): position and attitude against their references,
+    and, for MuJoCo runs, the gimbal angles and rotor thrusts. Returns the path."""
+    mujoco_run = log.servo is not None
+    rows = 4 if mujoco_run else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 2.3 * rows), sharex=True)
+    colors = ("tab:red", "tab:green", "tab:blue", "tab:purple")
+    for ax, value, ref, names, unit, title in (
+        (axes[0], log.xi, log.xi_d, _AXES_XI, "m", "position"),
+        (axes[1], log.eta, log.eta_d, _AXES_ETA, "rad", "attitude"),
+    ):
+        for i in range(3):
+            ax.plot(log.t, ref[:, i], color=colors[i], lw=0.8, ls="--")
+            ax.plot(log.t, value[:, i], color=colors[i], lw=1.3, label=names[i])
+        ax.set_ylabel(f"{title} [{unit}]")
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
+        ax.grid(alpha=0.3)
+    if mujoco_run:
+        for i in range(log.servo.shape[1]):
+            axes[2].plot(log.t, log.servo[:, i], color=colors[i], lw=1.0, label=f"servo{i + 1}")
+            axes[2].plot(log.t, log.push[:, i], color=colors[i], lw=1.0, ls=":")
+            axes[3].plot(log.t, log.thrust[:, i], color=colors[i], lw=1.0, label=f"rotor {i + 1}")
+        axes[2].set_ylabel("tilt [rad]")
+        axes[2].legend(loc="upper right", fontsize=7, ncol=4, title="solid servo, dotted push",
+                       title_fontsize=7)
+        axes[3].set_ylabel("thrust [N]")
+        axes[3].legend(loc="upper right", fontsize=7, ncol=4)
+        for ax in axes[2:]:
+            ax.grid(alpha=0.3)
+    axes[0].set_title(f"{log.controller.upper()} on the {log.plant} plant: flown (solid) "
+                      f"against reference (dashed), status {log.status}")
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    save_with(path, lambda p: fig.savefig(p, dpi=100, format="png"))
+    plt.close(fig)
+    return Path(path)
