@@ -42,16 +42,22 @@ Layers of :meth:`Allocator.allocate`:
 
    a. exact:        min 1/2 ||f||^2                                 s.t.  A_h f = w
    b. torque first: min 1/2 ||A_u f - u||^2 + eps/2 ||f||^2         s.t.  A_tau f = tau
-   c. weighted:     min 1/2 ||A_tau f - tau||^2 + 1/(2 W) ||A_u f - u||^2 + eps/2 ||f||^2
+   c. weighted:     min 1/2 ||A_tau f - tau||^2 + 1/(2 W) (||A_u f - u||^2 + eps ||f||^2)
 
-   (all also s.t. the limits). (a) is tried first: if it is feasible the demand is met exactly,
-   and its answer is the minimum-norm one, which is the pseudo-inverse answer whenever that one is
-   feasible, so the allocation is continuous across the switch of layers. If (a) is infeasible,
-   (b) meets the torque exactly and minimises the force error (attitude before position: exact
-   lexicographic order, eps = 1e-6 only makes the solution unique). If the torque itself is out of
-   reach, (c) trades the torque error against the force error with weight W = 1e4 (in (N m)^2
-   against N^2): the torque error is then within about 1e-4 of its minimum (a documented heavy
-   weighting instead of a second lexicographic QP: such demands are absurd, and one QP is cheaper).
+   (all also s.t. the limits). The answer is (a)'s if (a) is feasible: the demand is met
+   exactly, by the minimum-norm thrust vectors, which are the pseudo-inverse's whenever those
+   are inside the limits, so the allocation is continuous across the switch of layers.
+   Otherwise (b)'s if the torque is attainable: the torque is met exactly and the force error
+   minimised (attitude before position, exact lexicographic order; eps = 1e-6 only makes the
+   solution unique, and costs at most ~3e-4 N of force error). Otherwise (c)'s: the torque error
+   is traded against the force error with weight W = 1e4 ((N m)^2 against N^2), so the torque
+   error is within about 1e-4 of its least value (a documented heavy weighting instead of a
+   second lexicographic QP: such demands are absurd, and one QP is cheaper than two).
+   Which QP is tried first is a speed matter only, and does not change the answer: (a) first,
+   unless the pseudo-inverse breaks a limit by more than 0.1 T_max, when (b) goes first and
+   (a) follows only if (b)'s force error is below 1e-2 N; (b) is skipped when the torque lies
+   outside the support function of the QPs' attainable torques in 64 directions (precomputed,
+   exact for those directions, so it never skips an attainable torque).
 3. A rate-aware step (servo and rotor rate limits) is not implemented.
 
 After each layer the angles come from atan2 and are clipped to the margin-reduced ranges, the
@@ -79,6 +85,8 @@ dynamics of eq. (3)).
 from __future__ import annotations
 
 import math
+import numbers
+import operator
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
@@ -115,9 +123,16 @@ _BALL_DESIGNS: dict[int, tuple[tuple[int, ...], tuple[float, ...]]] = {
 _INF = 1e30  # DAQP's infinity
 _EPS_REG = 1e-6  # regularisation of QPs (b) and (c), relative to the unit weight of ||A_u f - u||^2
 _TORQUE_WEIGHT = 1e4  # W of QP (c)
-# Demands beyond this many times the summed T_max (N; N m per m of arm) are scaled down, keeping
-# their direction, before a QP sees them: the QP data stay in a sane floating-point range.
-_DEMAND_CAP = 1e6
+# Demands with a component beyond this many times the summed T_max (N, or N m) are scaled down,
+# keeping their direction, before a QP sees them: the QP data stay in a sane floating-point
+# range (DAQP fails on q ~ 1e8). The residual is still against the original demand.
+_DEMAND_CAP = 1e3
+# Speed only (see Allocator._qp): above this pseudo-inverse violation (of T_max) try QP (b) first.
+_ORDER_VIOLATION = 0.10
+# With (b) first, (a) is tried when (b)'s force error is below this (N): (b)'s regularisation
+# alone leaves at most ~3e-4 N on a feasible demand.
+_NEAR_FEASIBLE = 1e-2
+_TORQUE_DIRECTIONS = 64  # directions of the torque support check (speed only)
 _FLOAT_MAX = float(np.finfo(float).max)
 
 
@@ -129,8 +144,8 @@ _FLOAT_MAX = float(np.finfo(float).max)
 class Allocation:
     """The answer of :meth:`Allocator.allocate` for one demanded wrench (n rotors; n = 4).
 
-    Arrays are read-only. Rotor i is array index i (MuJoCo names ``thrust{i+1}``,
-    ``servo{i+1}``, ``push{i+1}``).
+    Arrays are read-only (``setflags(write=False)``). Rotor i is array index i (MuJoCo names
+    ``thrust{i+1}``, ``servo{i+1}``, ``push{i+1}``).
 
     Attributes:
         feasible: the commands reproduce the demand: every |residual component| <= the
@@ -138,7 +153,7 @@ class Allocation:
         margin: dimensionless (module docstring): >= 0 when feasible, the smallest distance of a
             rotor's thrust vector to its limits over T_max; < 0 when infeasible, minus the
             largest per-rotor least-norm correction of the residual over T_max.
-        residual: achieved - demanded wrench, shape (6,), [N; N m].
+        residual: achieved - demanded wrench (to round-off), shape (6,), [N; N m].
         achieved: the wrench the commands produce, A f, shape (6,), [N; N m].
         demanded: the demanded wrench, shape (6,), [N; N m].
         thrust: T_i, shape (n,), N, in [0, T_max].
@@ -173,15 +188,38 @@ class Allocation:
     failed: tuple[int, ...]
 
     @classmethod
-    def _make(cls, *values: Any) -> Allocation:
+    def _make(
+        cls, feasible: bool, margin: float, residual: np.ndarray, achieved: np.ndarray,
+        demanded: np.ndarray, thrust: np.ndarray, rotor_speed: np.ndarray, servo: np.ndarray,
+        push: np.ndarray, f: np.ndarray, active: tuple[str, ...], stage: str, qp_step: str,
+        failed: tuple[int, ...],
+    ) -> Allocation:
         # The hot path's constructor: fills the instance dict directly, bypassing the frozen
-        # dataclass __init__ (one object.__setattr__ per field, ~5 us on a slow CPython).
-        obj = object.__new__(cls)
-        obj.__dict__.update(zip(_ALLOCATION_FIELDS, values, strict=True))
+        # dataclass __init__ (one object.__setattr__ per field: ~5 us on this CPython, 1 us here).
+        obj = _new_object(cls)
+        d = obj.__dict__
+        d["feasible"] = feasible
+        d["margin"] = margin
+        d["residual"] = residual
+        d["achieved"] = achieved
+        d["demanded"] = demanded
+        d["thrust"] = thrust
+        d["rotor_speed"] = rotor_speed
+        d["servo"] = servo
+        d["push"] = push
+        d["f"] = f
+        d["active"] = active
+        d["stage"] = stage
+        d["qp_step"] = qp_step
+        d["failed"] = failed
         return obj
 
 
-_ALLOCATION_FIELDS = tuple(f.name for f in fields(Allocation))
+_new_object = object.__new__
+assert tuple(f.name for f in fields(Allocation)) == (
+    "feasible", "margin", "residual", "achieved", "demanded", "thrust", "rotor_speed", "servo",
+    "push", "f", "active", "stage", "qp_step", "failed",
+), "Allocation._make must fill every field"
 
 
 def to_json(allocation: Allocation) -> dict[str, Any]:
@@ -270,15 +308,15 @@ class _Problem:
         pinv = np.linalg.pinv(a)
         self.pinv_full = np.zeros((3 * n, 6))
         self.pinv_full[self.cols] = pinv
-        # Layer 1 in one product: [f; A f; tilt slacks / T_max] = fast_matrix @ w.
+        # Layer 1 in one product: [f; A f; A f - w; tilt slacks / T_max] = fast_matrix @ w.
         face_rows = [
             -(normal @ self.pinv_full[3 * i : 3 * i + 3]) / alloc.thrust_max[i]
             for i in self.healthy
             for normal in alloc._face_normals[i]
         ]
+        achieved = alloc.wrench_matrix @ self.pinv_full
         self.fast_matrix = np.vstack(
-            [self.pinv_full, alloc.wrench_matrix @ self.pinv_full]
-            + [np.array(face_rows).reshape(-1, 6)]
+            [self.pinv_full, achieved, achieved - np.eye(6), np.array(face_rows).reshape(-1, 6)]
         )
 
         # Equality rows in an orthonormal basis of range(A_h): no dependent rows for DAQP when a
@@ -290,9 +328,12 @@ class _Problem:
         self.torque_basis_t = np.ascontiguousarray(_range_basis(a_tau).T)
 
         # Inequality rows g . f <= b: tilt half-spaces, then the polytope, per healthy rotor.
-        rows, upper = [], []
+        rows, upper, g_names = [], [], []
         for slot, i in enumerate(self.healthy):
-            for normal in list(alloc._face_normals[i]) + list(alloc.ball_normals):
+            normals = list(alloc._face_normals[i]) + list(alloc.ball_normals)
+            g_names += [(i, True, f"{name}[{i}]") for name in alloc._face_names[i]]
+            g_names += [(i, False, f"thrust_max[{i}]")] * len(alloc.ball_normals)
+            for normal in normals:
                 row = np.zeros(3 * nh)
                 row[3 * slot : 3 * slot + 3] = normal
                 rows.append(row)
@@ -302,19 +343,57 @@ class _Problem:
         g_upper = np.array(upper)
         bound_lo = np.tile([-_INF, -_INF, alloc.thrust_min], nh)
         bound_hi = np.full(3 * nh, _INF)
+        bound_names = [
+            (i, False, f"thrust_min[{i}]") if k == 2 else None
+            for i in self.healthy
+            for k in range(3)
+        ]
 
         settings = {"primal_tol": 1e-10, "iter_limit": 2000}
         eye = np.eye(3 * nh)
-        # (a) exact: min 1/2 ||f||^2 s.t. Q^T A_h f = Q^T w.
-        self.qp_exact = _Qp(eye, self.range_basis_t @ a, g, g_upper, bound_lo, bound_hi, settings)
-        # (b) torque first: min 1/2 ||A_u f - u||^2 + eps/2 ||f||^2 s.t. Q_tau^T (A_tau f - tau) = 0.
+        # (a) exact: min 1/2 ||f||^2 s.t. A_h f = w (Q^T A_h f = Q^T w if rank is lost).
+        e_a = a if self.fast else self.range_basis_t @ a
+        self.qp_exact = _Qp(eye, e_a, g, g_upper, bound_lo, bound_hi, settings,
+                            bound_names, g_names)
+        # (b) torque first: min 1/2 ||A_u f - u||^2 + eps/2 ||f||^2
+        #     s.t. Q_tau^T (A_tau f - tau) = 0.
         h_b = a_u.T @ a_u + _EPS_REG * eye
-        self.qp_torque = _Qp(
-            h_b, self.torque_basis_t @ a_tau, g, g_upper, bound_lo, bound_hi, settings
-        )
+        self.qp_torque = _Qp(h_b, self.torque_basis_t @ a_tau, g, g_upper, bound_lo, bound_hi,
+                             settings, bound_names, g_names)
         # (c) weighted, inequality constraints only.
         h_c = a_tau.T @ a_tau + (a_u.T @ a_u + _EPS_REG * eye) / _TORQUE_WEIGHT
-        self.qp_weighted = _Qp(h_c, None, g, g_upper, bound_lo, bound_hi, settings)
+        self.qp_weighted = _Qp(h_c, None, g, g_upper, bound_lo, bound_hi, settings,
+                               bound_names, g_names)
+        self.cols_list = self.cols.tolist()
+        # Demand -> QP data in one product: (b) [q; e] and (c) q.
+        pick_u, pick_tau = np.eye(6)[:3], np.eye(6)[3:]
+        self.torque_map = np.vstack([-self.a_u_t @ pick_u, self.torque_basis_t @ pick_tau])
+        self.weighted_map = -(self.a_tau_t @ pick_tau + self.a_u_t @ pick_u / _TORQUE_WEIGHT)
+        # Support function of the QPs' attainable torque set, h(d) = max d . A_tau f over the
+        # limits, in fixed directions d: tau with d . tau > h(d) for some d is out of reach,
+        # so QP (b) is skipped (speed only). Separable: a sum over rotors of a max over the
+        # vertices of each rotor's QP set.
+        directions = _sphere_directions(_TORQUE_DIRECTIONS)
+        support = np.zeros(len(directions))
+        for slot, i in enumerate(self.healthy):
+            vertices = alloc._rotor_vertices(i)
+            torque_i = a_tau[:, 3 * slot : 3 * slot + 3] @ vertices.T  # (3, vertices)
+            support += (directions @ torque_i).max(axis=1)
+        self.torque_dirs = directions @ pick_tau  # (M, 6): d . tau = torque_dirs @ w
+        self.torque_support = support.tolist()
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _sphere_directions(count: int) -> np.ndarray:
+    """Nearly uniform unit vectors on the sphere (Fibonacci lattice), shape (count, 3)."""
+    k = np.arange(count) + 0.5
+    z = 1 - 2 * k / count
+    r = np.sqrt(1 - z * z)
+    phi = math.pi * (3 - math.sqrt(5)) * k
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
 def _range_basis(a: np.ndarray) -> np.ndarray:
@@ -325,7 +404,10 @@ def _range_basis(a: np.ndarray) -> np.ndarray:
 
 
 class _Qp:
-    """A DAQP workspace: min 1/2 x^T H x + q^T x s.t. lo <= x <= hi, E x = e, G x <= g."""
+    """A DAQP workspace: min 1/2 x^T H x + q^T x s.t. lo <= x <= hi, E x = e, G x <= g.
+
+    Set up once; each solve updates q and/or e and warm-starts from the last active set.
+    """
 
     def __init__(
         self,
@@ -336,15 +418,20 @@ class _Qp:
         bound_lo: np.ndarray,
         bound_hi: np.ndarray,
         settings: dict[str, float],
+        bound_names: list[tuple[int, bool, str] | None],
+        g_names: list[tuple[int, bool, str]],
     ) -> None:
         n_eq = 0 if e is None else e.shape[0]
         self.n_bounds = len(bound_lo)
         self.n_eq = n_eq
+        self.eq = slice(self.n_bounds, self.n_bounds + n_eq)
         rows = g if e is None else np.vstack([e, g])
         self.upper = np.concatenate([bound_hi, np.zeros(n_eq), g_upper])
         self.lower = np.concatenate([bound_lo, np.zeros(n_eq), np.full(len(g_upper), -_INF)])
+        # Per constraint (bounds, equalities, rows): (rotor, is a tilt face, label) or None.
+        self.names: list[tuple[int, bool, str] | None] = bound_names + [None] * n_eq + g_names
         sense = np.zeros(len(self.upper), dtype=np.int32)
-        sense[self.n_bounds : self.n_bounds + n_eq] = 5  # equality
+        sense[self.eq] = 5  # equality
         self.model = daqp.Model()
         self.model.settings = settings
         exitflag, _ = self.model.setup(
@@ -354,23 +441,27 @@ class _Qp:
         if exitflag < 0:
             raise RuntimeError(f"DAQP setup failed with exit flag {exitflag}")
 
-    def solve(self, q: np.ndarray | None, e: np.ndarray | None) -> np.ndarray | None:
-        """The minimiser x, or None if DAQP reports no solution (e.g. infeasible)."""
-        kwargs: dict[str, np.ndarray] = {}
-        if q is not None:
-            kwargs["f"] = q
+    def solve(
+        self, q: np.ndarray | None, e: np.ndarray | None
+    ) -> tuple[list[float], np.ndarray, _Qp, float] | None:
+        """Update q and/or e, solve. Returns the minimiser x (a list), the multipliers, this
+        workspace and the optimal cost; None if DAQP finds no solution (infeasible or failed)."""
         if e is not None:
-            lo, hi = self.n_bounds, self.n_bounds + self.n_eq
-            self.upper[lo:hi] = e
-            self.lower[lo:hi] = e
-            kwargs["bupper"] = self.upper
-            kwargs["blower"] = self.lower
-        if kwargs:
-            self.model.update(**kwargs)
-        x, _, exitflag, _ = self.model.solve()
-        if exitflag != 1 or not np.all(np.isfinite(x)):
+            self.upper[self.eq] = e
+            self.lower[self.eq] = e
+            if q is None:
+                self.model.update(bupper=self.upper, blower=self.lower)
+            else:
+                self.model.update(f=q, bupper=self.upper, blower=self.lower)
+        elif q is not None:
+            self.model.update(f=q)
+        x, fval, exitflag, info = self.model.solve()
+        if exitflag != 1:
             return None
-        return x
+        xl = x.tolist()
+        if not math.isfinite(sum(xl)):
+            return None
+        return xl, info["lam"], self, fval
 
 
 # --------------------------------------------------------------------------------------------
@@ -430,7 +521,7 @@ class Allocator:
         """T_max, shape (n,), N."""
         self.kf: float = geometry.kf
 
-        if not (isinstance(tilt_margin, (int, float)) and math.isfinite(tilt_margin)):
+        if not (_is_real(tilt_margin) and math.isfinite(tilt_margin)):
             raise ValueError(f"tilt_margin must be a finite number of radians, got {tilt_margin!r}")
         if tilt_margin < 0:
             raise ValueError(f"tilt_margin must be >= 0 rad, got {tilt_margin!r}")
@@ -457,7 +548,7 @@ class Allocator:
         """Polytope facet normals (K, 3) and rho: the QPs' thrust set is inside the ball and
         contains rho times it."""
 
-        if not (isinstance(thrust_min, (int, float)) and math.isfinite(thrust_min)):
+        if not (_is_real(thrust_min) and math.isfinite(thrust_min)):
             raise ValueError(f"thrust_min must be a finite number of newtons, got {thrust_min!r}")
         if not 0 <= thrust_min < self.ball_ratio * float(self.thrust_max.min()):
             raise ValueError(
@@ -465,10 +556,10 @@ class Allocator:
                 f"(rho T_max), got {thrust_min!r}"
             )
         self.thrust_min = float(thrust_min)
-        if not (isinstance(tolerance, (int, float)) and tolerance > 0):
+        if not (_is_real(tolerance) and tolerance > 0):
             raise ValueError(f"tolerance must be a positive number, got {tolerance!r}")
         self.tolerance = float(tolerance)
-        if not (isinstance(hold_thrust, (int, float)) and hold_thrust >= 0):
+        if not (_is_real(hold_thrust) and hold_thrust >= 0):
             raise ValueError(f"hold_thrust must be >= 0 N, got {hold_thrust!r}")
         self.hold_thrust = float(hold_thrust)
 
@@ -476,13 +567,15 @@ class Allocator:
         self._tmax = [float(t) for t in self.thrust_max]
         self._servo_lim = [(float(lo), float(hi)) for lo, hi in servo_lim]
         self._push_lim = [(float(lo), float(hi)) for lo, hi in push_lim]
-        arm = float(np.linalg.norm(geometry.position, axis=1).mean())
-        self._demand_cap = _DEMAND_CAP * float(self.thrust_max.sum()) * max(1.0, arm)
+        self._demand_cap = _DEMAND_CAP * float(self.thrust_max.sum())
 
         self._faces_py = [[tuple(map(float, g)) for g in normals] for normals in self._face_normals]
         self._inv_kf = 1.0 / self.kf
-        # Below this thrust (N) a rotor cannot touch the polytope (it contains rho T_max's ball).
-        self._polytope_floor = [self.ball_ratio * t * (1 - 1e-7) for t in self._tmax]
+        self._inv_tmax = [1.0 / t for t in self._tmax]
+        self._idle_thrust = [1e-6 * t for t in self._tmax]  # N: tilt faces of a rotor below
+        self._achieved_residual = np.block(
+            [[self.wrench_matrix, np.zeros((6, 6))], [self.wrench_matrix, -np.eye(6)]]
+        )
         self._zeros = np.zeros(self.n_rotors)
         self._zeros.setflags(write=False)
         self._problems: dict[frozenset[int], _Problem] = {}
@@ -513,6 +606,15 @@ class Allocator:
             normals.append(np.array(rows).reshape(-1, 3))
             names.append(labels)
         return normals, names
+
+    def _rotor_vertices(self, i: int) -> np.ndarray:
+        """Vertices of rotor i's QP set (polytope, tilt half-spaces, f_z >= T_min), (V, 3), N."""
+        halfspaces = [[*g, 0.0] for g in self._face_normals[i]]
+        halfspaces += [[*g, -self.ball_ratio * self.thrust_max[i]] for g in self.ball_normals]
+        halfspaces.append([0.0, 0.0, -1.0, self.thrust_min])
+        height = 0.5 * (self.thrust_min + self.ball_ratio * self.thrust_max[i])
+        inside = np.array([0.0, 0.0, height])
+        return HalfspaceIntersection(np.array(halfspaces), inside).intersections
 
     def _check_failed(self, failed: Iterable[int]) -> frozenset[int]:
         out = set()
@@ -582,54 +684,61 @@ class Allocator:
         else:
             hold_servo = hold_push = self._zeros
 
-        if not problem.fast:
+        cap = self._demand_cap
+        if not problem.fast or max(wl) > cap or min(wl) < -cap:
             if problem.nh == 0:
-                return self._finish(w, np.zeros(3 * self.n_rotors), problem, hold_servo,
+                return self._finish(w, [0.0] * (3 * self.n_rotors), problem, hold_servo,
                                     hold_push, "pinv", "")
-            return self._qp(w, problem, hold_servo, hold_push)
+            return self._qp(w, wl, problem, hold_servo, hold_push)
 
         # Layer 1: pseudo-inverse, accepted inside the exact limits.
+        # One product: [f (3n); A f (6); A f - w (6); tilt slacks / T_max].
         big = problem.fast_matrix @ w
         bl = big.tolist()
         nf = problem.n_f
-        margin = min(bl[nf + 6 :], default=math.inf)  # tilt slacks / T_max
-        f = big[:nf]
+        margin = min(bl[nf + 12 :], default=math.inf)
         if margin < 0.0:
-            return self._qp(w, problem, hold_servo, hold_push, f)
+            return self._qp(w, wl, problem, hold_servo, hold_push, bl, -margin)
         n = self.n_rotors
         thrust = [0.0] * n
+        speed = [0.0] * n
         servo = hold_servo.tolist()
         push = hold_push.tolist()
         hold = self.hold_thrust
         tmin = self.thrust_min
-        hypot, atan2 = math.hypot, math.atan2
+        inv_kf = self._inv_kf
+        hypot, atan2, sqrt = math.hypot, math.atan2, math.sqrt
         for j, tmax, slo, shi, plo, phi in problem.fast_rotors:
             x, y, z = bl[j], bl[j + 1], bl[j + 2]
             yz = hypot(y, z)
             t = hypot(x, yz)
             if t > tmax or z < tmin:
-                return self._qp(w, problem, hold_servo, hold_push, f)
+                violation = max(t - tmax, tmin - z) / tmax
+                return self._qp(w, wl, problem, hold_servo, hold_push, bl, violation)
             if yz <= hold:  # an angle to hold: the general path
-                return self._finish(w, f, problem, hold_servo, hold_push, "pinv", "")
+                return self._finish(w, bl[:nf], problem, hold_servo, hold_push, "pinv", "")
             a = atan2(-y, z)
             b = atan2(x, yz)
+            i = j // 3
             # Round-off guard only: the limits were checked above.
-            servo[j // 3] = slo if a < slo else shi if a > shi else a
-            push[j // 3] = plo if b < plo else phi if b > phi else b
-            thrust[j // 3] = t
+            servo[i] = slo if a < slo else shi if a > shi else a
+            push[i] = plo if b < plo else phi if b > phi else b
+            thrust[i] = t
+            speed[i] = sqrt(t * inv_kf)
             slack = (tmax - t if tmax - t < z - tmin else z - tmin) / tmax
             if slack < margin:
                 margin = slack
         if problem.failed:
             self._clip_held(servo, push, problem.failed)
-        achieved = big[nf : nf + 6]
-        residual = achieved - w
-        if max(map(abs, residual.tolist())) > self.tolerance:  # not expected at full rank
-            return self._finish(w, f, problem, hold_servo, hold_push, "pinv", "")
-        thrust_arr = np.array(thrust)
+        # At full rank A A^+ = I: the residual is round-off, the answer feasible.
+        out = np.array(thrust + speed + servo + push)
+        out.setflags(write=False)  # read-only, and so are the views of out and big
+        big.setflags(write=False)
+        w.setflags(write=False)
         return Allocation._make(
-            True, margin, residual, achieved, w, thrust_arr, np.sqrt(thrust_arr * self._inv_kf),
-            np.array(servo), np.array(push), f.reshape(n, 3), (), "pinv", "", problem.failed,
+            True, margin, big[nf + 6 : nf + 12], big[nf : nf + 6], w, out[:n], out[n : 2 * n],
+            out[2 * n : 3 * n], out[3 * n :], big[:nf].reshape(n, 3), problem.failed_names,
+            "pinv", "", problem.failed,
         )
 
     def _clip_held(self, servo: list[float], push: list[float], rotors: Iterable[int]) -> None:
@@ -642,61 +751,105 @@ class Allocator:
     def _qp(
         self,
         w: np.ndarray,
+        wl: list[float],
         problem: _Problem,
         hold_servo: np.ndarray,
         hold_push: np.ndarray,
-        f_pinv: np.ndarray | None = None,
+        bl: list[float] | None = None,
+        violation: float = 0.0,
     ) -> Allocation:
-        """Layer 2: QPs (a) exact, (b) torque first, (c) weighted (module docstring)."""
+        """Layer 2: QPs (a) exact, (b) torque first, (c) weighted (module docstring).
+
+        The answer is: (a)'s if the demand is feasible, else (b)'s if the torque is attainable,
+        else (c)'s. Only the order of trying differs: a pseudo-inverse that breaks its limits by
+        more than ``_ORDER_VIOLATION`` (of T_max) is most likely infeasible, so (b) goes first
+        and (a) follows only if (b) nearly meets the force too; and (b) is skipped when the
+        torque is outside the support-function bound of the attainable torques.
+        ``violation``: a lower bound of the pseudo-inverse's largest violation / T_max.
+        """
         wq = w
-        peak = max(map(abs, w.tolist()))
+        peak = max(map(abs, wl))
         if peak > self._demand_cap:
             wq = w * (self._demand_cap / peak)
-        x = problem.qp_exact.solve(None, problem.range_basis_t @ wq)
-        step = "exact"
-        if x is not None and not problem.fast and np.abs(problem.a @ x - wq).max() > self.tolerance:
-            x = None  # a demand outside the range of a rank-deficient A_h
-        if x is None:
-            u, tau = wq[:3], wq[3:]
-            x = problem.qp_torque.solve(-(problem.a_u_t @ u), problem.torque_basis_t @ tau)
-            step = "torque_first"
-            if x is None:
-                q = -(problem.a_tau_t @ tau + problem.a_u_t @ u / _TORQUE_WEIGHT)
-                x = problem.qp_weighted.solve(q, None)
+        exact_first = violation < _ORDER_VIOLATION
+        answer, step = None, "exact"
+        if exact_first:
+            answer = self._solve_exact(wq, problem)
+        if answer is None:
+            answer, step = None, "weighted"
+            reach = (problem.torque_dirs @ wq).tolist()
+            if max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak:
+                qb = problem.torque_map @ wq
+                nx = 3 * problem.nh
+                answer = problem.qp_torque.solve(qb[:nx], qb[nx:])
+                step = "torque_first"
+            if answer is None:
+                answer = problem.qp_weighted.solve(problem.weighted_map @ wq, None)
                 step = "weighted"
-        f = np.zeros(3 * self.n_rotors)
-        if x is None:  # every QP failed: not expected; the clipped pseudo-inverse answer
-            if f_pinv is not None:
-                f = f_pinv
-            step = "fallback"
+            elif not exact_first:
+                # ||A_u x - u||^2 = 2 fval + ||u||^2 - eps ||x||^2 (fval of QP (b)).
+                xl, fval = answer[0], answer[3]
+                u2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2] if wq is w else float(
+                    wq[:3] @ wq[:3])
+                err2 = 2.0 * fval + u2 - _EPS_REG * sum(v * v for v in xl)
+                if err2 <= _NEAR_FEASIBLE * _NEAR_FEASIBLE:
+                    exact = self._solve_exact(wq, problem)
+                    if exact is not None:
+                        answer, step = exact, "exact"
+        if answer is None:  # every QP failed (not expected): the clipped pseudo-inverse answer
+            fl = bl[: problem.n_f] if bl is not None else [0.0] * (3 * self.n_rotors)
+            return self._finish(w, fl, problem, hold_servo, hold_push, "qp", "fallback", None)
+        xl, lam, qp, _ = answer
+        if problem.failed:
+            fl = [0.0] * (3 * self.n_rotors)
+            for k, c in enumerate(problem.cols_list):
+                fl[c] = xl[k]
         else:
-            f[problem.cols] = x
-        return self._finish(w, f, problem, hold_servo, hold_push, "qp", step)
+            fl = xl
+        names = qp.names
+        rows = [names[k] for k in np.flatnonzero(lam).tolist()]
+        return self._finish(w, fl, problem, hold_servo, hold_push, "qp", step, rows)
+
+    def _solve_exact(
+        self, wq: np.ndarray, problem: _Problem
+    ) -> tuple[list[float], np.ndarray, _Qp, float] | None:
+        """QP (a); None if the demand is infeasible (or, at lost rank, outside the range)."""
+        qp = problem.qp_exact
+        answer = qp.solve(None, wq if problem.fast else problem.range_basis_t @ wq)
+        if answer is None:
+            return None
+        if not problem.fast and np.abs(problem.a @ np.array(answer[0]) - wq).max() > self.tolerance:
+            return None
+        return answer
 
     def _finish(
         self,
         w: np.ndarray,
-        f: np.ndarray,
+        fl: list[float],
         problem: _Problem,
         hold_servo: np.ndarray,
         hold_push: np.ndarray,
         stage: str,
         qp_step: str,
+        qp_active: list[tuple[int, bool, str] | None] | None = None,
     ) -> Allocation:
-        """Commands from thrust vectors f (3n,): atan2 (held where undefined), clipping, the
-        achieved wrench, verdict, margin and active limits (plain floats: n is small)."""
+        """Commands from thrust vectors fl (3n floats): atan2 (held where undefined), clipping,
+        then the achieved wrench, verdict, margin and active limits. ``qp_active``: the QP's
+        active constraints (from its multipliers); None: found from the slacks."""
         n = self.n_rotors
         hold = self.hold_thrust
         tmin = self.thrust_min
-        tol = 1e-7  # activity threshold, relative to T_max
-        hypot, atan2, sin, cos = math.hypot, math.atan2, math.sin, math.cos
-        fl = f.tolist()
+        inv_kf = self._inv_kf
+        hypot, atan2, sin, cos, sqrt = math.hypot, math.atan2, math.sin, math.cos, math.sqrt
         servo = hold_servo.tolist()
         push = hold_push.tolist()
         thrust = [0.0] * n
+        speed = [0.0] * n
         fcmd = [0.0] * (3 * n)
+        # min over limits of (distance to the limit) / T_max, exact ball: needed only when
+        # feasible, which (b) and (c) answers are not (but for borderline demands: see below).
+        with_slack = qp_step in ("", "exact")
         slack = math.inf
-        flagged = []
         for j, tmax, slo, shi, plo, phi in problem.fast_rotors:
             i = j // 3
             x, y, z = fl[j], fl[j + 1], fl[j + 2]
@@ -708,75 +861,106 @@ class Allocator:
             b = plo if b < plo else phi if b > phi else b
             t = tmin if t < tmin else tmax if t > tmax else t
             servo[i], push[i], thrust[i] = a, b, t
+            speed[i] = sqrt(t * inv_kf)
             cb = cos(b)
             fx, fy, fz = t * sin(b), -t * sin(a) * cb, t * cos(a) * cb
             fcmd[j], fcmd[j + 1], fcmd[j + 2] = fx, fy, fz
-            # Slacks: Euclidean distances (N) to each limit, on the commanded vector.
-            s = tmax - t if tmax - t < fz - tmin else fz - tmin
-            for gx, gy, gz in self._faces_py[i]:
-                sf = -(gx * fx + gy * fy + gz * fz)
-                if sf < s:
-                    s = sf
-            s /= tmax
-            if s < slack:
-                slack = s
-            if s < tol or t >= self._polytope_floor[i]:
-                flagged.append(i)
+            if with_slack:
+                s = self._rotor_slack(i, t, fx, fy, fz)
+                if s < slack:
+                    slack = s
         if problem.failed:
             self._clip_held(servo, push, problem.failed)
 
         f_arr = np.array(fcmd)
         achieved = self.wrench_matrix @ f_arr
         residual = achieved - w
-        feasible = max(map(abs, residual.tolist())) <= self.tolerance
-        if feasible:
-            margin = max(0.0, slack) if problem.nh else 0.0
+        peak = max(map(abs, residual.tolist()))
+        feasible = peak <= self.tolerance
+        if not feasible:
+            margin = -self._correction(residual, peak)
+        elif problem.nh:
+            if not with_slack:
+                for j, *_ in problem.fast_rotors:
+                    t = thrust[j // 3]
+                    s = self._rotor_slack(j // 3, t, fcmd[j], fcmd[j + 1], fcmd[j + 2])
+                    if s < slack:
+                        slack = s
+            margin = slack if slack > 0.0 else 0.0
         else:
-            margin = -self._correction(residual)
-        active = self._active(flagged, fl, fcmd, thrust, stage) if flagged else []
-        active.extend(problem.failed_names)
-        thrust_arr = np.array(thrust)
+            margin = 0.0
+        if qp_active is None:
+            active = self._active_by_slack(fcmd, thrust, problem)
+        else:
+            active = []
+            idle = self._idle_thrust
+            for entry in qp_active:
+                if entry is not None:
+                    i, face, label = entry
+                    # An idle rotor: every tilt face meets at the apex; not reported.
+                    if not (face and thrust[i] <= idle[i]) and label not in active:
+                        active.append(label)
+        if problem.failed:
+            active.extend(problem.failed_names)
+        out = np.array(thrust + speed + servo + push)
+        out.setflags(write=False)  # read-only, and so are its views
+        f_arr.setflags(write=False)
+        achieved.setflags(write=False)
+        residual.setflags(write=False)
+        w.setflags(write=False)
         return Allocation._make(
-            feasible, margin, residual, achieved, w, thrust_arr,
-            np.sqrt(thrust_arr * self._inv_kf), np.array(servo), np.array(push),
-            f_arr.reshape(n, 3), tuple(active), stage, qp_step, problem.failed,
+            feasible, margin, residual, achieved, w, out[:n], out[n : 2 * n], out[2 * n : 3 * n],
+            out[3 * n :], f_arr.reshape(n, 3), tuple(active), stage, qp_step, problem.failed,
         )
 
-    def _active(
-        self, rotors: list[int], fl: list[float], fcmd: list[float], thrust: list[float],
-        stage: str,
+    def _rotor_slack(self, i: int, t: float, fx: float, fy: float, fz: float) -> float:
+        """Smallest distance (N) of rotor i's thrust vector to its exact limits, / T_max."""
+        tmax = self._tmax[i]
+        s = tmax - t
+        if fz - self.thrust_min < s:
+            s = fz - self.thrust_min
+        for gx, gy, gz in self._faces_py[i]:
+            sf = -(gx * fx + gy * fy + gz * fz)
+            if sf < s:
+                s = sf
+        return s / tmax
+
+    def _active_by_slack(
+        self, fcmd: list[float], thrust: list[float], problem: _Problem
     ) -> list[str]:
-        """Names of the limits at their bound (relative tolerance 1e-7 of T_max)."""
+        """Limits within 1e-7 T_max of their bound, for answers that did not come from a QP."""
         active = []
         tmin = self.thrust_min
-        polytope = [False] * self.n_rotors
-        if stage == "qp" and any(thrust[i] >= self._polytope_floor[i] for i in rotors):
-            # A QP answer is limited by the polytope (a pseudo-inverse answer by the ball).
-            reach = (self.ball_normals @ np.array(fl).reshape(-1, 3).T).max(axis=0).tolist()
-            polytope = [r >= self.ball_ratio * t * (1 - 1e-7) for r, t in zip(reach, self._tmax)]
-        for i in rotors:
-            tmax = self._tmax[i]
+        for j, tmax, *_ in problem.fast_rotors:
+            i = j // 3
             limit = 1e-7 * tmax
-            fx, fy, fz = fcmd[3 * i : 3 * i + 3]
+            fx, fy, fz = fcmd[j], fcmd[j + 1], fcmd[j + 2]
             if fz - tmin <= limit:
                 active.append(f"thrust_min[{i}]")
-            if polytope[i] or tmax - thrust[i] <= limit:
+            if tmax - thrust[i] <= limit:
                 active.append(f"thrust_max[{i}]")
-            if thrust[i] > 1e-6 * tmax:  # an idle rotor: every tilt face meets at the apex
+            if thrust[i] > self._idle_thrust[i]:
                 for (gx, gy, gz), name in zip(self._faces_py[i], self._face_names[i], strict=True):
                     if -(gx * fx + gy * fy + gz * fz) <= limit:
                         active.append(f"{name}[{i}]")
         return active
 
-    def _correction(self, residual: np.ndarray) -> float:
-        """max_i ||(A^+ r)_i|| / T_max,i for the intact vehicle, finite for any finite r."""
-        scale = max(map(abs, residual.tolist()))
-        c = (self._pinv_full @ (residual / scale)).tolist()
-        value = max(
-            math.hypot(c[3 * i], c[3 * i + 1], c[3 * i + 2]) / self._tmax[i]
-            for i in range(self.n_rotors)
-        )
-        return min(value * scale, _FLOAT_MAX)
+    def _correction(self, residual: np.ndarray, scale: float) -> float:
+        """max_i ||(A^+ r)_i|| / T_max,i for the intact vehicle, finite for any finite r
+        (scale = max |r_k| > 0)."""
+        if scale > 1e150:  # keep the product finite
+            c = (self._pinv_full @ (residual * (1e150 / scale))).tolist()
+            factor = scale / 1e150
+        else:
+            c = (self._pinv_full @ residual).tolist()
+            factor = 1.0
+        hypot, inv = math.hypot, self._inv_tmax
+        value = 0.0
+        for i in range(self.n_rotors):
+            v = hypot(c[3 * i], c[3 * i + 1], c[3 * i + 2]) * inv[i]
+            if v > value:
+                value = v
+        return min(value * factor, _FLOAT_MAX)
 
 
 # --------------------------------------------------------------------------------------------
@@ -799,7 +983,8 @@ class TrajectoryReport:
         saturated: time ranges (t_start, t_end) in s where some limit is active.
         saturated_limits: per range, the limits active in it.
         infeasible: time ranges where the demand is infeasible.
-        peak_thrust: the largest T_i, N; peak_thrust_time (s), peak_thrust_rotor (index).
+        peak_thrust: the largest T_i, N; peak_thrust_time (s), peak_thrust_rotor (0-based
+            index; MuJoCo rotor ``thrust{index+1}``).
         thrust_max: T_max of that rotor, N.
         peak_servo, peak_push: the largest |alpha_i|, |beta_i|, rad.
         peak_tilt: the largest angle between a thrust vector and its arm's z axis,
@@ -949,7 +1134,8 @@ def format_report(report: TrajectoryReport) -> str:
         f"  infeasible:   {ranges(report.infeasible)}",
         f"  peak thrust:  {report.peak_thrust:.3f} N "
         f"({100 * report.peak_thrust / report.thrust_max:.1f} % of T_max) on rotor "
-        f"{report.peak_thrust_rotor} at t = {report.peak_thrust_time:.3f} s",
+        f"{report.peak_thrust_rotor + 1} (index {report.peak_thrust_rotor}) at "
+        f"t = {report.peak_thrust_time:.3f} s",
         f"  peak tilt:    servo {report.peak_servo:.3f} rad ({deg(report.peak_servo):.1f} deg), "
         f"push {report.peak_push:.3f} rad ({deg(report.peak_push):.1f} deg), "
         f"off the arm's z {report.peak_tilt:.3f} rad ({deg(report.peak_tilt):.1f} deg)",

@@ -1,0 +1,636 @@
+"""Tests of tiltquad.allocation.
+
+Oracles: MuJoCo's qfrc_actuator (the commands applied to the compiled model), an exact conic
+program solved by Clarabel (second-order cones for ||f_i|| <= T_max, the tilt half-spaces and
+f_z >= T_min exactly as the allocator defines its feasible set), the same program over the
+allocator's thrust polytope for the optimality of the priority QPs, and PaperPlant's own
+dynamics for the inverse-dynamics reference wrench.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import clarabel
+import mujoco
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tiltquad import frames
+from tiltquad.allocation import (
+    WRENCH_COMPONENTS,
+    Allocation,
+    Allocator,
+    ball_polytope,
+    check_trajectory,
+    format_report,
+    paper_reference_wrenches,
+    to_json,
+)
+from tiltquad.model import load_model, rotor_geometry, thrust_vectors_from_angles, vehicle_params
+from tiltquad.plants import PaperPlant
+from tiltquad.state import Wrench
+from tiltquad.trajectories import PAPER_REFERENCE
+from tiltquad.uncertainty import Uncertainty
+
+FORWARD_RTOL = 1e-6  # issue acceptance 1
+FALSE_INFEASIBLE_MAX = 0.05  # issue acceptance 2
+ORACLE_BAND = 1e-6  # N: oracle slacks within this of 0 are too close to call
+ANGLE_ATOL = 1e-12  # rad: commands within their ranges up to this
+
+
+@pytest.fixture(scope="module")
+def model() -> mujoco.MjModel:
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def allocator(model: mujoco.MjModel) -> Allocator:
+    return Allocator(model)
+
+
+def hover_wrench(model: mujoco.MjModel) -> np.ndarray:
+    params = vehicle_params(model)
+    return np.concatenate([-params.mass * params.gravity, np.zeros(3)])
+
+
+def random_wrenches(model: mujoco.MjModel, rng: np.random.Generator, count: int,
+                    force_sd: float = 20.0, torque_sd: float = 4.0) -> np.ndarray:
+    """Hover plus Gaussian force (N) and torque (N m): about half of them attainable."""
+    noise = np.hstack([rng.normal(size=(count, 3)) * force_sd,
+                       rng.normal(size=(count, 3)) * torque_sd])
+    return hover_wrench(model) + noise
+
+
+def scaled_attainable_wrenches(allocator: Allocator, rng: np.random.Generator, count: int,
+                               failed: tuple[int, ...]) -> np.ndarray:
+    """A f for random thrust vectors inside the healthy rotors' limits, scaled by U(0.5, 1.5):
+    for failure cases, where the attainable set is far from hover."""
+    out = np.empty((count, 6))
+    for k in range(count):
+        f = np.zeros((allocator.n_rotors, 3))
+        for i in range(allocator.n_rotors):
+            if i in failed:
+                continue
+            alpha = rng.uniform(*allocator.servo_limits[i])
+            beta = rng.uniform(*allocator.push_limits[i]) * 0.5
+            f[i] = rng.uniform(0, allocator.thrust_max[i]) * np.array(
+                [np.sin(beta), -np.sin(alpha) * np.cos(beta), np.cos(alpha) * np.cos(beta)])
+        out[k] = rng.uniform(0.5, 1.5) * (allocator.wrench_matrix @ f.ravel())
+    return out
+
+
+def assert_within_limits(allocator: Allocator, answer: Allocation) -> None:
+    geometry = allocator.geometry
+    for field in ("residual", "achieved", "thrust", "rotor_speed", "servo", "push", "f"):
+        assert np.all(np.isfinite(getattr(answer, field))), field
+    assert math.isfinite(answer.margin)
+    assert np.all(answer.thrust >= 0) and np.all(answer.thrust <= geometry.thrust_max)
+    assert np.all(answer.rotor_speed <= geometry.omega_max)
+    for name, angles in (("servo", answer.servo), ("push", answer.push)):
+        joint = getattr(geometry, f"{name}_range")
+        limits = getattr(allocator, f"{name}_limits")
+        assert np.all(angles >= joint[:, 0]) and np.all(angles <= joint[:, 1]), name
+        assert np.all(angles >= limits[:, 0] - ANGLE_ATOL), name
+        assert np.all(angles <= limits[:, 1] + ANGLE_ATOL), name
+    assert np.all(answer.thrust[list(answer.failed)] == 0)
+    # The reported vectors, wrench and residual are those of the commands.
+    f = thrust_vectors_from_angles(geometry, answer.servo, answer.push, answer.thrust)
+    np.testing.assert_allclose(answer.f, f, atol=1e-9 * geometry.thrust_max.max())
+    np.testing.assert_allclose(answer.achieved, allocator.wrench_matrix @ f.ravel(), atol=1e-8)
+    np.testing.assert_allclose(answer.residual, answer.achieved - answer.demanded, rtol=0,
+                               atol=1e-12 * (1 + np.abs(answer.demanded).max()))
+    np.testing.assert_allclose(answer.rotor_speed, np.sqrt(answer.thrust / geometry.kf))
+    assert answer.feasible == (np.abs(answer.residual).max() <= allocator.tolerance)
+    assert (answer.margin >= 0) == answer.feasible
+
+
+# --------------------------------------------------------------------------------------------
+# Oracles
+
+
+def max_min_slack(allocator: Allocator, wrench: np.ndarray, failed: tuple[int, ...] = (),
+                  polytope: bool = False) -> float:
+    """The exact convex oracle: delta* = max over f with A f = w of the smallest slack (N) of
+    every healthy rotor's limits, ||f_i|| <= T_max - delta, f_iz >= T_min + delta, each tilt
+    half-space g . f_i <= -delta; failed rotors f_i = 0. delta* >= 0 <=> w is attainable.
+    With ``polytope`` the ball is replaced by the allocator's polytope (linear), to check the
+    QPs' own optimality."""
+    n = allocator.n_rotors
+    nvar = 3 * n + 1
+    a_rows, b_rows, cones = [], [], []
+
+    def add(rows: np.ndarray, rhs: np.ndarray, cone: object) -> None:
+        a_rows.append(rows)
+        b_rows.append(rhs)
+        cones.append(cone)
+
+    add(np.hstack([allocator.wrench_matrix, np.zeros((6, 1))]), wrench, clarabel.ZeroConeT(6))
+    for i in range(n):
+        cols = slice(3 * i, 3 * i + 3)
+        if i in failed:
+            rows = np.zeros((3, nvar))
+            rows[:, cols] = np.eye(3)
+            add(rows, np.zeros(3), clarabel.ZeroConeT(3))
+            continue
+        faces = allocator._face_normals[i]  # the allocator's own tilt half-spaces
+        lin = np.zeros((1 + len(faces), nvar))
+        lin[0, cols] = [0, 0, -1]  # z - delta >= T_min
+        lin[1:, cols] = faces  # -g . f - delta >= 0
+        lin[:, -1] = 1
+        add(lin, np.r_[-allocator.thrust_min, np.zeros(len(faces))],
+            clarabel.NonnegativeConeT(len(lin)))
+        t_max = allocator.thrust_max[i]
+        if polytope:
+            rows = np.zeros((len(allocator.ball_normals), nvar))
+            rows[:, cols] = allocator.ball_normals
+            rows[:, -1] = 1
+            add(rows, np.full(len(rows), allocator.ball_ratio * t_max),
+                clarabel.NonnegativeConeT(len(rows)))
+        else:
+            rows = np.zeros((4, nvar))
+            rows[0, -1] = 1  # T_max - delta
+            rows[1:, cols] = -np.eye(3)
+            add(rows, np.array([t_max, 0, 0, 0]), clarabel.SecondOrderConeT(4))
+    cost = np.zeros(nvar)
+    cost[-1] = -1
+    opts = clarabel.DefaultSettings()
+    opts.verbose = False
+    opts.tol_gap_abs = opts.tol_gap_rel = opts.tol_feas = 1e-10
+    solver = clarabel.DefaultSolver(sp.csc_matrix((nvar, nvar)), cost,
+                                    sp.csc_matrix(np.vstack(a_rows)), np.concatenate(b_rows),
+                                    cones, opts)
+    solution = solver.solve()
+    assert str(solution.status) in ("Solved", "AlmostSolved"), solution.status
+    return float(solution.x[-1])
+
+
+def min_force_error_with_torque(allocator: Allocator, wrench: np.ndarray) -> float:
+    """min ||A_u f - u|| s.t. A_tau f = tau over the allocator's polytope set (SOCP)."""
+    a = allocator.wrench_matrix
+    n = allocator.n_rotors
+    nvar = 3 * n + 1  # f, s >= ||A_u f - u||
+    rows = [np.hstack([a[3:], np.zeros((3, 1))])]
+    rhs = [wrench[3:]]
+    cones = [clarabel.ZeroConeT(3)]
+    lin_rows, lin_rhs = [], []
+    for i in range(n):
+        cols = slice(3 * i, 3 * i + 3)
+        normals = np.vstack([[0, 0, -1], allocator._face_normals[i], allocator.ball_normals])
+        block = np.zeros((len(normals), nvar))
+        block[:, cols] = normals
+        lin_rows.append(block)
+        lin_rhs.append(np.r_[-allocator.thrust_min, np.zeros(len(allocator._face_normals[i])),
+                             np.full(len(allocator.ball_normals),
+                                     allocator.ball_ratio * allocator.thrust_max[i])])
+    rows.append(np.vstack(lin_rows))
+    rhs.append(np.concatenate(lin_rhs))
+    cones.append(clarabel.NonnegativeConeT(len(rhs[-1])))
+    soc = np.zeros((4, nvar))
+    soc[0, -1] = -1
+    soc[1:, : 3 * n] = -a[:3]
+    rows.append(soc)
+    rhs.append(np.r_[0.0, -wrench[:3]])
+    cones.append(clarabel.SecondOrderConeT(4))
+    cost = np.zeros(nvar)
+    cost[-1] = 1
+    opts = clarabel.DefaultSettings()
+    opts.verbose = False
+    solver = clarabel.DefaultSolver(sp.csc_matrix((nvar, nvar)), cost,
+                                    sp.csc_matrix(np.vstack(rows)), np.concatenate(rhs), cones,
+                                    opts)
+    solution = solver.solve()
+    assert str(solution.status) in ("Solved", "AlmostSolved"), solution.status
+    return float(solution.x[-1])
+
+
+def mujoco_wrench(model: mujoco.MjModel, data: mujoco.MjData, answer: Allocation,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Apply the commands to the compiled model at a random pose; the body wrench [u; tau_b]
+    from MuJoCo's qfrc_actuator (free joint: world force on the linear dofs, body torque about
+    the body origin on the angular dofs, as in tests/test_model.py)."""
+    geometry = rotor_geometry(model)
+    data.qpos[:3] = rng.normal(size=3)
+    quat = rng.normal(size=4)
+    data.qpos[3:7] = quat / np.linalg.norm(quat)
+    data.qpos[geometry.servo_qposadr] = answer.servo
+    data.qpos[geometry.push_qposadr] = answer.push
+    data.qvel[:] = 0
+    data.ctrl[:] = 0
+    data.ctrl[geometry.servo_actuator_id] = answer.servo
+    data.ctrl[geometry.push_actuator_id] = answer.push
+    data.ctrl[geometry.thrust_actuator_id] = answer.thrust
+    data.act[model.actuator_actadr[geometry.thrust_actuator_id]] = answer.thrust
+    mujoco.mj_forward(model, data)
+    rot = data.xmat[geometry.body_id].reshape(3, 3)
+    qfrc = data.qfrc_actuator[:6]
+    return np.concatenate([rot.T @ qfrc[:3], qfrc[3:]])
+
+
+# --------------------------------------------------------------------------------------------
+# Acceptance 1: forward consistency against MuJoCo
+
+
+@pytest.mark.parametrize("failed", [(), (2,)], ids=["intact", "rotor2-failed"])
+def test_commands_reproduce_the_demand_in_mujoco(model: mujoco.MjModel, allocator: Allocator,
+                                                 failed: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(1 if not failed else 2)
+    data = mujoco.MjData(model)
+    stages = {"pinv": 0, "qp": 0}
+    checked = 0
+    for wrench in random_wrenches(model, rng, 1200, force_sd=12.0, torque_sd=2.0):
+        answer = allocator.allocate(wrench, failed=set(failed))
+        if not answer.feasible:
+            continue
+        produced = mujoco_wrench(model, data, answer, rng)
+        err = np.linalg.norm(produced - wrench) / np.linalg.norm(wrench)
+        assert err < FORWARD_RTOL, (wrench, answer)
+        stages[answer.stage] += 1
+        checked += 1
+    assert checked >= 200 if not failed else checked >= 100
+    # Both layers took part: the QP answers are checked too.
+    assert stages["pinv"] >= 50 and stages["qp"] >= 50, stages
+
+
+# --------------------------------------------------------------------------------------------
+# Acceptance 2: verdicts against the exact conic oracle
+
+
+@pytest.mark.parametrize(
+    "failed, count",
+    [((), 1200), ((2,), 300), ((0, 1), 200)],
+    ids=["intact", "rotor2-failed", "rotors01-failed"],
+)
+def test_verdicts_against_the_conic_oracle(model: mujoco.MjModel, allocator: Allocator,
+                                           failed: tuple[int, ...], count: int) -> None:
+    rng = np.random.default_rng(20240611 + len(failed))
+    if failed:
+        wrenches = scaled_attainable_wrenches(allocator, rng, count, failed)
+    else:
+        wrenches = random_wrenches(model, rng, count)
+    called_feasible = oracle_feasible = false_infeasible = ambiguous = 0
+    for wrench in wrenches:
+        answer = allocator.allocate(wrench, failed=set(failed))
+        assert_within_limits(allocator, answer)
+        delta = max_min_slack(allocator, wrench, failed)
+        if abs(delta) <= ORACLE_BAND:
+            ambiguous += 1
+            continue
+        called_feasible += answer.feasible
+        if delta > 0:
+            oracle_feasible += 1
+            false_infeasible += not answer.feasible
+            # The margin is the slack of one solution: never above the best one.
+            assert answer.margin <= delta / allocator.thrust_max.min() + 1e-7
+        else:
+            assert not answer.feasible, (wrench, delta)  # never feasible when it is not
+    rate = false_infeasible / oracle_feasible
+    print(f"\nfailed={failed}: {oracle_feasible} of {count} attainable, {called_feasible} "
+          f"called feasible, false infeasible {false_infeasible} = {100 * rate:.2f} %, "
+          f"{ambiguous} within {ORACLE_BAND} N of the boundary")
+    assert ambiguous <= count // 100
+    assert oracle_feasible >= count // 5
+    assert rate <= FALSE_INFEASIBLE_MAX
+
+
+def test_scaled_attainable_demands_are_always_found(model: mujoco.MjModel,
+                                                    allocator: Allocator) -> None:
+    """The polytope contains rho times the ball, so rho times any attainable wrench is found
+    by the QP: the only demands missed are within a factor rho of the boundary."""
+    rng = np.random.default_rng(5)
+    found = 0
+    for wrench in random_wrenches(model, rng, 300):
+        answer = allocator.allocate(wrench)
+        if max_min_slack(allocator, wrench) <= ORACLE_BAND:
+            continue
+        # w attainable exactly => rho w attainable inside the polytopes.
+        assert allocator.allocate(allocator.ball_ratio * wrench).feasible
+        found += answer.feasible
+    assert found > 50
+
+
+def test_margin_certifies_a_ball_of_attainable_wrenches(model: mujoco.MjModel,
+                                                        allocator: Allocator) -> None:
+    """margin m >= 0: every w + dw with ||(A^+ dw)_i|| <= m T_max is attainable."""
+    rng = np.random.default_rng(8)
+    pinv = np.linalg.pinv(allocator.wrench_matrix)
+    tested = 0
+    for wrench in random_wrenches(model, rng, 200, force_sd=8.0, torque_sd=1.0):
+        answer = allocator.allocate(wrench)
+        if not answer.feasible or answer.margin < 1e-3:
+            continue
+        for _ in range(5):
+            dw = rng.normal(size=6)
+            per_rotor = np.linalg.norm((pinv @ dw).reshape(4, 3), axis=1) / allocator.thrust_max
+            moved = wrench + 0.999 * answer.margin / per_rotor.max() * dw
+            assert max_min_slack(allocator, moved) >= -ORACLE_BAND
+        tested += 1
+    assert tested >= 50
+
+
+# --------------------------------------------------------------------------------------------
+# Acceptance 3: infeasible demands
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.one_of(
+            st.floats(min_value=-200.0, max_value=200.0),
+            st.floats(min_value=-1e300, max_value=1e300),
+            st.sampled_from([0.0, -0.0, 5e-324, 1e308, -1e308]),
+        ),
+        min_size=6,
+        max_size=6,
+    ),
+    st.sampled_from([(), (1,), (0, 2), (0, 1, 2, 3)]),
+)
+def test_any_finite_demand_gets_finite_commands_within_limits(
+    allocator: Allocator, wrench: list[float], failed: tuple[int, ...]
+) -> None:
+    answer = allocator.allocate(np.array(wrench), failed=set(failed))
+    assert_within_limits(allocator, answer)
+    assert answer.failed == failed
+
+
+def test_torque_is_met_before_the_force(model: mujoco.MjModel, allocator: Allocator) -> None:
+    """Attainable torque with an impossible force: zero torque residual, and the force error
+    is the least possible given that torque (the conic oracle over the same polytopes)."""
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(60):
+        tau = rng.normal(size=3) * 0.8
+        u = rng.normal(size=3) * 40 + [0, 0, 60]
+        wrench = np.concatenate([u, tau])
+        answer = allocator.allocate(wrench)
+        if answer.feasible:
+            continue
+        assert answer.qp_step == "torque_first"
+        assert np.abs(answer.residual[3:]).max() <= allocator.tolerance
+        best = min_force_error_with_torque(allocator, wrench)
+        force_error = np.linalg.norm(answer.residual[:3])
+        assert force_error >= best - 1e-6
+        assert force_error <= best * (1 + 1e-4) + 1e-4  # regularisation eps = 1e-6
+        checked += 1
+    assert checked >= 30
+
+
+def test_straight_up_beyond_the_thrust_limit(model: mujoco.MjModel, allocator: Allocator) -> None:
+    answer = allocator.allocate([0, 0, 200, 0, 0, 0])
+    assert not answer.feasible and answer.margin < 0
+    assert np.abs(answer.residual[3:]).max() <= allocator.tolerance
+    # All four at the polytope's top facet: rho T_max each, untilted.
+    np.testing.assert_allclose(answer.thrust, allocator.ball_ratio * 20.0, rtol=1e-9)
+    np.testing.assert_allclose(answer.servo, 0, atol=1e-9)
+    assert all(f"thrust_max[{i}]" in answer.active for i in range(4))
+    assert answer.residual[2] == pytest.approx(4 * allocator.ball_ratio * 20.0 - 200)
+
+
+def test_unattainable_torque_is_traded_against_force_with_heavy_weight(
+    allocator: Allocator,
+) -> None:
+    wrench = np.array([0, 0, 20, 0, 0, 50.0])  # 50 N m of yaw
+    answer = allocator.allocate(wrench)
+    assert answer.qp_step == "weighted" and not answer.feasible
+    assert_within_limits(allocator, answer)
+    # The yaw torque is pushed to its limit: the torque error is within 1e-3 of the best
+    # attainable one (found by scaling: the largest attainable yaw torque at this thrust).
+    low, high = 0.0, 50.0
+    for _ in range(40):
+        mid = (low + high) / 2
+        trial = allocator.allocate([0, 0, answer.achieved[2], 0, 0, mid], failed=set())
+        low, high = (mid, high) if np.abs(trial.residual[3:]).max() <= 1e-6 else (low, mid)
+    assert answer.achieved[5] >= low * (1 - 1e-3)
+
+
+@pytest.mark.parametrize("k", range(6))
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_demand_raises_naming_the_component(allocator: Allocator, k: int,
+                                                       bad: float) -> None:
+    wrench = [0.0, 0.0, 28.0, 0.0, 0.0, 0.0]
+    wrench[k] = bad
+    with pytest.raises(ValueError, match=rf"component {k} \({WRENCH_COMPONENTS[k]}\)"):
+        allocator.allocate(wrench)
+
+
+def test_wrong_shape_raises(allocator: Allocator) -> None:
+    with pytest.raises(ValueError, match="shape"):
+        allocator.allocate([1.0, 2.0, 3.0])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"tilt_margin": -0.1}, "-0.1"),
+        ({"tilt_margin": math.nan}, "nan"),
+        ({"tilt_margin": 1.6}, "1.6"),
+        ({"thrust_min": -1.0}, "-1.0"),
+        ({"thrust_min": 25.0}, "25.0"),
+        ({"failed": [4]}, "4"),
+        ({"failed": [-1]}, "-1"),
+        ({"failed": ["1"]}, "'1'"),
+        ({"ball_facets": 10}, "10"),
+        ({"tolerance": 0.0}, "0.0"),
+    ],
+)
+def test_bad_constructor_arguments_raise_naming_the_value(model: mujoco.MjModel, kwargs: dict,
+                                                          match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Allocator(model, **kwargs)
+
+
+def test_unknown_rotor_in_a_call_raises(allocator: Allocator) -> None:
+    with pytest.raises(ValueError, match="7"):
+        allocator.allocate([0, 0, 28, 0, 0, 0], failed={7})
+
+
+# --------------------------------------------------------------------------------------------
+# Failed rotors, angle hold, layers
+
+
+def test_rank_with_failed_rotors(allocator: Allocator) -> None:
+    """One rotor out: still rank 6 (a full 6-D wrench set); two opposite rotors out: rank 5."""
+    assert allocator.attainable_rank() == 6
+    for i in range(4):
+        assert allocator.attainable_rank([i]) == 6
+    assert allocator.attainable_rank([0, 1]) == 6  # neighbours
+    assert allocator.attainable_rank([0, 2]) == 5  # opposite
+    assert allocator.attainable_rank([0, 1, 2]) == 3
+
+
+def test_hover_with_one_rotor_failed(model: mujoco.MjModel, allocator: Allocator) -> None:
+    previous = allocator.allocate(hover_wrench(model))
+    for i in range(4):
+        answer = allocator.allocate(hover_wrench(model), previous, failed={i})
+        assert answer.feasible and answer.margin > 0
+        assert answer.thrust[i] == 0 and f"failed[{i}]" in answer.active
+        assert answer.servo[i] == previous.servo[i] and answer.push[i] == previous.push[i]
+        assert_within_limits(allocator, answer)
+
+
+def test_failed_rotor_keeps_its_previous_angles(model: mujoco.MjModel,
+                                                allocator: Allocator) -> None:
+    previous = allocator.allocate([5, -3, 35, 0.4, -0.2, 0.3])
+    assert np.abs(previous.servo).min() > 1e-3  # tilted: holding is visible
+    rng = np.random.default_rng(4)
+    for wrench in random_wrenches(model, rng, 50, force_sd=5.0, torque_sd=1.0):
+        answer = allocator.allocate(wrench, previous, failed={3})
+        assert answer.thrust[3] == 0
+        assert answer.servo[3] == previous.servo[3] and answer.push[3] == previous.push[3]
+
+
+def test_zero_thrust_holds_the_previous_angles(allocator: Allocator) -> None:
+    previous = allocator.allocate([4, 6, 30, 0.3, 0.1, -0.5])
+    answer = allocator.allocate(np.zeros(6), previous)
+    assert answer.feasible
+    np.testing.assert_array_equal(answer.thrust, 0)
+    np.testing.assert_array_equal(answer.servo, previous.servo)
+    np.testing.assert_array_equal(answer.push, previous.push)
+    # Without a previous answer, zero angles are held.
+    np.testing.assert_array_equal(allocator.allocate(np.zeros(6)).servo, 0)
+
+
+def test_thrust_along_the_arm_holds_the_servo_angle(model: mujoco.MjModel) -> None:
+    """With no tilt margin a thrust along the arm (push = +-pi/2) leaves the servo undefined."""
+    allocator = Allocator(model, tilt_margin=0.0)
+    previous = allocator.allocate([3, 2, 30, 0.2, -0.3, 0.4])
+    problem = allocator._problem(frozenset())
+    f = np.zeros(12)
+    f[0] = 8.0  # rotor 0 along its arm
+    f[3:] = allocator.allocate([0, 0, 25, 0, 0, 0]).f.ravel()[3:]
+    answer = allocator._finish(np.zeros(6), f.tolist(), problem, previous.servo, previous.push,
+                               "pinv", "")
+    assert answer.servo[0] == previous.servo[0]
+    assert answer.push[0] == pytest.approx(math.pi / 2)
+    np.testing.assert_allclose(answer.f[0], [8, 0, 0], atol=1e-12)
+
+
+def test_qp_answer_equals_the_pseudo_inverse_where_both_apply(model: mujoco.MjModel,
+                                                              allocator: Allocator) -> None:
+    """QP (a) returns the minimum-norm answer: the allocation is continuous across layers."""
+    rng = np.random.default_rng(6)
+    problem = allocator._problem(frozenset())
+    for wrench in random_wrenches(model, rng, 40, force_sd=5.0, torque_sd=1.0):
+        fast = allocator.allocate(wrench)
+        assert fast.stage == "pinv"
+        slow = allocator._qp(wrench, wrench.tolist(), problem, allocator._zeros,
+                             allocator._zeros)
+        assert slow.qp_step == "exact"
+        np.testing.assert_allclose(slow.f, fast.f, atol=1e-8)
+        np.testing.assert_allclose(slow.servo, fast.servo, atol=1e-8)
+
+
+def test_answers_do_not_depend_on_the_solver_history(model: mujoco.MjModel) -> None:
+    """DAQP warm-starts from its last active set; the QPs are strictly convex, so the answer
+    of a demand is the same whatever came before."""
+    rng = np.random.default_rng(9)
+    wrenches = random_wrenches(model, rng, 60)
+    first = [Allocator(model).allocate(w) for w in wrenches]  # fresh solver for each
+    shared = Allocator(model)
+    for w, ref in zip(wrenches[::-1], first[::-1], strict=True):
+        answer = shared.allocate(w)
+        assert answer.feasible == ref.feasible and answer.qp_step == ref.qp_step
+        np.testing.assert_allclose(answer.f, ref.f, atol=1e-6)
+
+
+def test_thrust_min_is_respected(model: mujoco.MjModel) -> None:
+    allocator = Allocator(model, thrust_min=1.0)
+    rng = np.random.default_rng(10)
+    for wrench in random_wrenches(model, rng, 100):
+        answer = allocator.allocate(wrench)
+        assert_within_limits(allocator, answer)
+        assert np.all(answer.f[:, 2] >= 1.0 - 1e-9)
+
+
+def test_geometry_and_model_give_the_same_allocator(model: mujoco.MjModel) -> None:
+    a = Allocator(model).allocate([2, 1, 30, 0.1, 0.2, 0.3])
+    b = Allocator(rotor_geometry(model)).allocate([2, 1, 30, 0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(a.f, b.f)
+
+
+def test_ball_polytope_is_inside_the_ball() -> None:
+    for facets in (19, 37, 61, 87):
+        normals, rho = ball_polytope(facets)
+        assert normals.shape == (facets, 3)
+        np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1)
+        # Random points of the polytope (rejection sampling in the half-ball) stay inside the
+        # unit ball, and the half-ball of radius rho is inside the polytope.
+        rng = np.random.default_rng(facets)
+        points = rng.uniform(-1, 1, size=(20000, 3))
+        points[:, 2] = np.abs(points[:, 2])
+        inside = (points @ normals.T).max(axis=1) <= rho
+        assert np.all(np.linalg.norm(points[inside], axis=1) <= 1 + 1e-12)
+        assert np.all(inside[np.linalg.norm(points, axis=1) <= rho])
+    assert ball_polytope(61)[1] > 0.975
+
+
+# --------------------------------------------------------------------------------------------
+# Trajectories and the CLI helpers
+
+
+def test_paper_reference_wrench_is_eq3_inverted(model: mujoco.MjModel) -> None:
+    """PaperPlant's eq. (3) driven by the wrench accelerates exactly as the reference."""
+    params = vehicle_params(model)
+    uncertainty = Uncertainty()
+    plant = PaperPlant(params, uncertainty)
+    times = np.linspace(0.0, 20.0, 41)
+    wrenches = paper_reference_wrenches(model, times, uncertainty=uncertainty)
+    assert wrenches.shape == (41, 6)
+    for t, w in zip(times, wrenches, strict=True):
+        att, pos = PAPER_REFERENCE.attitude(t), PAPER_REFERENCE.position(t)
+        x = np.concatenate([pos.pos, pos.vel, att.pos, att.vel])
+        dx = plant.derivative(t, x, Wrench(w[:3], w[3:]))
+        np.testing.assert_allclose(dx[3:6], pos.acc, atol=1e-9)
+        np.testing.assert_allclose(dx[9:12], att.acc, atol=1e-9)
+    # Without damping and at rest the force is the weight in the body frame.
+    still = paper_reference_wrenches(model, [0.0], uncertainty=Uncertainty.none())[0]
+    eta = PAPER_REFERENCE.attitude(0.0).pos
+    expected = frames.rot_e2b(eta) @ (
+        params.mass * PAPER_REFERENCE.position(0.0).acc - params.mass * params.gravity
+    )
+    np.testing.assert_allclose(still[:3], expected, rtol=1e-12)
+
+
+def test_check_trajectory_on_the_paper_reference(model: mujoco.MjModel,
+                                                 allocator: Allocator) -> None:
+    times = np.linspace(0.0, 20.0, 401)
+    report = check_trajectory(allocator, times, paper_reference_wrenches(model, times))
+    text = format_report(report)
+    print("\n" + text)
+    assert report.times.shape == (401,) and report.thrust.shape == (401, 4)
+    assert 0.0 <= report.fraction_feasible <= 1.0
+    assert report.worst_margin == report.margin.min()
+    assert report.worst_time in times
+    assert 0 < report.peak_thrust <= report.thrust_max
+    assert report.peak_tilt <= math.pi / 2
+    assert (report.fraction_feasible == 1.0) == (report.infeasible == ())
+    for start, end in report.saturated + report.infeasible:
+        assert start <= end
+    for line in ("feasible", "worst margin", "saturation", "peak thrust", "peak tilt"):
+        assert line in text
+
+
+def test_check_trajectory_reports_saturation_ranges(allocator: Allocator) -> None:
+    times = np.linspace(0, 1, 11)
+    wrenches = np.tile([0, 0, 30.0, 0, 0, 0], (11, 1))
+    wrenches[3:6, 2] = 200.0  # beyond the thrust limit from 0.3 s to 0.5 s
+    report = check_trajectory(allocator, times, wrenches)
+    assert report.infeasible == (pytest.approx((0.3, 0.5)),)
+    assert report.saturated == (pytest.approx((0.3, 0.5)),)
+    assert report.fraction_feasible == pytest.approx(8 / 11)
+    assert 0.3 - 1e-12 <= report.worst_time <= 0.5 + 1e-12
+    with pytest.raises(ValueError, match="instant 2"):
+        wrenches[2, 4] = math.nan
+        check_trajectory(allocator, times, wrenches)
+
+
+def test_to_json(allocator: Allocator) -> None:
+    out = to_json(allocator.allocate([1, 2, 30, 0.1, 0.0, -0.1]))
+    assert set(out) == {"feasible", "margin", "residual", "thrust", "rotor_speed", "servo",
+                        "push"}
+    assert len(out["residual"]) == 6 and all(len(out[k]) == 4 for k in ("thrust", "servo"))
+    assert json.loads(json.dumps(out)) == out
