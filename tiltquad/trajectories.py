@@ -47,7 +47,8 @@ class Cosine:
             pos.append(a * c + off)
             vel.append(-a * w * s)
             acc.append(-a * w * w * c)
-        return RefSample(np.array(pos), np.array(vel), np.array(acc))
+        rows = np.array([pos, vel, acc])  # one array, three views
+        return RefSample(rows[0], rows[1], rows[2])
 
 
 @dataclass(frozen=True)
