@@ -115,7 +115,7 @@ class TranslationalAFTNC(_Subsystem):
         gains: Table 2 by default.
         dt: control period, s.
         seed: seeds the RBF centres.
-        fast: low-rank P2 when it pays (it does not at m2 = 125: dense) or the dense oracle.
+        fast: low-rank P2 (True) or the dense oracle (False).
     """
 
     def __init__(
