@@ -89,7 +89,7 @@ class Excitation:
 
 
 #: Default cap on the rank of `LowRankPSD` before it truncates.
-MAX_RANK = 28
+MAX_RANK = 20
 
 #: Relative eigenvalue threshold that defines the excited rank reported by `Excitation`.
 RANK_RTOL = 1e-12
