@@ -1,24 +1,42 @@
-"""The `tiltquad` command. Bad arguments give a one-line error naming the value and exit
-code 2, before any work starts; outputs are written atomically.
+"""The `tiltquad` command. Bad arguments give a one-line error naming the value and its allowed
+range, and exit code 2, before any work starts; outputs are written atomically.
 
-    tiltquad fly [--plant mujoco|paper] [--controller aftnc|anc] [--duration S] [--seed N]
+    tiltquad fly [--plant mujoco|paper] [--controller aftnc|anc] [FLIGHT OPTIONS]
                  [--rrd F.rrd] [--metrics F.json]
-    tiltquad compare [--plant mujoco|paper] [--duration S] [--seed N] [--out DIR]
+    tiltquad compare [--plant mujoco|paper] [FLIGHT OPTIONS] [--out DIR]
     tiltquad allocate --force FX FY FZ --torque TX TY TZ [--json]
     tiltquad allocate --check-trajectory paper
     tiltquad inspect F.rrd
     tiltquad demo [--out DIR]
+
+FLIGHT OPTIONS: [--duration S] [--dt S] [--seed N] [--model F.xml] [--gain KEY=VALUE ...]
+[--fail-rotor I@T ...] [--stuck-servo NAME@T ...] [--sensor-noise SA,SP[,SAD,SPD]]
+[--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
+
+Exit codes: 0 the flight(s) completed; 1 a flight stopped early (diverged, singularity, floor:
+the message says when and why; its outputs are still written, but never over an existing
+file, see `flight_output`); 2 a usage error; 3 the run failed with an unexpected error (files
+being written are left as they were); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import os
+import signal
 import sys
+import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .control import CONTROLLERS, make_controller
+from .control.gains import RotationalGains, TranslationalGains
+from .faults import (
+    FaultSchedule, parse_gust, parse_rotor_failure, parse_sensor_noise, parse_stuck_joint,
+)
 from .io import check_folder as _check_folder
 from .io import check_writable as _check_writable
 from .io import write_json
@@ -26,6 +44,11 @@ from .metrics import flight_metrics
 from .sim import FlightLog, simulate
 
 PLANTS = ("mujoco", "paper")
+EXIT_COMPLETED, EXIT_STOPPED, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
+#: Gain groups of ``--gain GROUP.NAME=VALUE``: the rotational (Table 1) and translational
+#: (Table 2) gains of both controllers.
+GAIN_GROUPS = {"rot": RotationalGains, "tra": TranslationalGains}
+GAIN_NAMES = tuple(f.name for f in dataclasses.fields(RotationalGains))
 
 
 class UsageError(ValueError):
@@ -53,14 +76,24 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _duration(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--duration must be a number of seconds, got {text!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"--duration must be > 0 s, got {text}")
-    return value
+# --------------------------------------------------------------------------------------------
+# Argument types (argparse prefixes their messages with "argument --name:")
+
+
+def _seconds(flag: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a number of seconds, got {text!r}")
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{flag} must be > 0 s, got {text}")
+        return value
+
+    return parse
+
+
+_duration = _seconds("--duration")
 
 
 def _seed(text: str) -> int:
@@ -83,23 +116,118 @@ def _finite(text: str) -> float:
     return value
 
 
+def _syntax(parse):
+    def wrapped(text: str):
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    wrapped.__name__ = parse.__name__
+    return wrapped
+
+
+def _gain_item(text: str) -> tuple[str, str, Any]:
+    """``GROUP.NAME=VALUE`` -> (group, name, value): K gains take 1 or 3 numbers (1 is used
+    on all three axes), nodes an integer, the others one number. The ranges are checked by
+    the gain dataclasses (`build_gains`)."""
+    key, sep, raw = text.partition("=")
+    group, dot, name = key.strip().partition(".")
+    names = f"k1..k6, {', '.join(GAIN_NAMES[6:])}"
+    if not sep or not dot or group not in GAIN_GROUPS or name not in GAIN_NAMES:
+        raise argparse.ArgumentTypeError(
+            f"expected GROUP.NAME=VALUE with GROUP rot or tra and NAME one of {names}, "
+            f"got {text!r}")
+    parts = [p.strip() for p in raw.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{key}: expected numbers, got {raw!r}") from None
+    if name.startswith("k"):
+        if len(values) not in (1, 3):
+            raise argparse.ArgumentTypeError(f"{key}: expected 1 or 3 numbers (the diagonal "
+                                             f"of K), got {len(values)}")
+        return group, name, tuple(values * 3 if len(values) == 1 else values)
+    if len(values) != 1:
+        raise argparse.ArgumentTypeError(f"{key}: expected one number, got {raw!r}")
+    value: Any = values[0]
+    if name == "nodes" and math.isfinite(value) and value == int(value):
+        value = int(value)
+    return group, name, value
+
+
+def build_gains(items: list[tuple[str, str, Any]] | None
+                ) -> tuple[RotationalGains | None, TranslationalGains | None]:
+    """The gains with the ``--gain`` overrides applied (None: the paper's, unchanged).
+
+    Raises:
+        UsageError: a value out of its range: K gains positive, 0 < beta < 1, c, gamma, ell,
+            delta positive, nodes an integer >= 2 (the message names the field and the range).
+    """
+    out: dict[str, Any] = {}
+    for group, cls in GAIN_GROUPS.items():
+        overrides = {name: value for g, name, value in items or () if g == group}
+        if not overrides:
+            out[group] = None
+            continue
+        try:
+            out[group] = cls(**overrides)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"--gain: {exc}") from None
+    return out["rot"], out["tra"]
+
+
+def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool) -> None:
+    p.add_argument("--plant", default="mujoco", choices=PLANTS)
+    if controller:
+        p.add_argument("--controller", default="aftnc", choices=CONTROLLERS)
+    p.add_argument("--duration", type=_duration, default=20.0, metavar="S",
+                   help="simulated time, s (default 20)")
+    p.add_argument("--dt", type=_seconds("--dt"), default=1e-3, metavar="S",
+                   help="control period, s; on the MuJoCo plant a multiple of the model's "
+                        "physics step (default 0.001)")
+    p.add_argument("--seed", type=_seed, default=0, metavar="N",
+                   help="seeds the RBF centres and the sensor noise")
+    p.add_argument("--model", type=Path, metavar="F.xml",
+                   help="MJCF file of the vehicle (default: models/scene.xml for the MuJoCo "
+                        "plant, models/tiltquad.xml for the paper plant's numbers)")
+    p.add_argument("--gain", type=_gain_item, action="append", metavar="GROUP.NAME=VALUE",
+                   help="override one gain of Table 1 (rot) or 2 (tra), e.g. rot.k1=0.6,0.6,0.6 "
+                        "or tra.beta=0.97 or rot.nodes=256; repeatable")
+    p.add_argument("--fail-rotor", type=_syntax(parse_rotor_failure), action="append",
+                   metavar="I@T", default=[],
+                   help="rotor I (1..4) produces no thrust from T s on; repeatable")
+    p.add_argument("--stuck-servo", type=_syntax(parse_stuck_joint), action="append",
+                   metavar="NAME@T", default=[],
+                   help="hinge NAME (servo1..4, push1..4) holds its angle from T s on; "
+                        "repeatable")
+    p.add_argument("--sensor-noise", type=_syntax(parse_sensor_noise),
+                   metavar="SA,SP[,SAD,SPD]",
+                   help="Gaussian noise on the state the controller sees: sigma of eta (rad), "
+                        "xi (m) and optionally eta_dot (rad/s), xi_dot (m/s) (default: SA, SP)")
+    p.add_argument("--gust", type=_syntax(parse_gust), action="append", default=[],
+                   metavar="FX,FY,FZ@T0-T1",
+                   help="extra world-frame force (N) at the centre of mass from T0 to T1 s; "
+                        "repeatable")
+    p.add_argument("--log-window", type=_seconds("--log-window"), metavar="S",
+                   help="keep only the last S seconds of the log (bounded memory for long "
+                        "flights; metrics windows outside it are empty)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the `tiltquad` command."""
     parser = _Parser(prog="tiltquad", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     fly = sub.add_parser("fly", help="fly one controller and print its metrics")
-    fly.add_argument("--plant", default="mujoco", choices=PLANTS)
-    fly.add_argument("--controller", default="aftnc", choices=CONTROLLERS)
-    fly.add_argument("--duration", type=_duration, default=20.0, help="simulated time, s")
-    fly.add_argument("--seed", type=_seed, default=0, help="seeds the RBF centres")
-    fly.add_argument("--rrd", type=Path, help="write the flight log to this Rerun file")
-    fly.add_argument("--metrics", type=Path, help="write the metrics object to this JSON file")
+    _add_flight_options(fly, controller=True)
+    fly.add_argument("--rrd", type=Path, metavar="F.rrd",
+                     help="write the flight log to this Rerun file")
+    fly.add_argument("--metrics", type=Path, metavar="F.json",
+                     help="write the metrics object to this JSON file")
 
     cmp_ = sub.add_parser("compare", help="AFTNC against ANC on the same plant and seed")
-    cmp_.add_argument("--plant", default="mujoco", choices=PLANTS)
-    cmp_.add_argument("--duration", type=_duration, default=20.0, help="simulated time, s")
-    cmp_.add_argument("--seed", type=_seed, default=0)
+    _add_flight_options(cmp_, controller=False)
     cmp_.add_argument("--out", type=Path, default=Path("out/compare"),
                       help="folder for metrics.json and the figures (created)")
 
@@ -122,34 +250,110 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def make_plant(name: str):
+# --------------------------------------------------------------------------------------------
+# Flights
+
+
+def _load_model(path: Path | None, *, scene: bool):
+    from .model import load_model
+
+    try:
+        return load_model(path, scene=scene and path is None)
+    except (OSError, ValueError) as exc:  # FileNotFoundError, a file that does not compile
+        raise UsageError(f"--model: {exc}") from None
+
+
+def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3):
     """The plant called ``name`` ('mujoco' or 'paper') and its allocator (None for 'paper').
-    Mass, inertia and every actuator number come from the compiled MuJoCo model."""
-    from .model import load_model, vehicle_params
-    from .plants import PaperPlant
-
+    Mass, inertia and every actuator number come from the compiled MuJoCo model (``model``:
+    an MJCF file; default the package's). Raises UsageError for an unknown name, a missing or
+    invalid model, or a control period ``dt`` that is not a multiple of the physics step."""
+    if name not in PLANTS:
+        raise UsageError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")
+    mj_model = _load_model(model, scene=name == "mujoco")
     if name == "paper":
-        return PaperPlant(vehicle_params(load_model())), None
-    if name == "mujoco":
-        from .allocation import Allocator
-        from .mujoco_plant import MujocoPlant
+        from .model import vehicle_params
+        from .plants import PaperPlant
 
-        plant = MujocoPlant()
+        try:
+            params = vehicle_params(mj_model)
+            return PaperPlant(params, dt=dt), None
+        except ValueError as exc:
+            raise UsageError(f"--model: {exc}") from None
+    from .allocation import Allocator
+    from .mujoco_plant import MujocoPlant
+
+    h = float(mj_model.opt.timestep)
+    ratio = dt / h
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+        raise UsageError(f"--dt {dt:g} s must be a positive integer multiple of the model's "
+                         f"physics step {h:g} s")
+    try:
+        plant = MujocoPlant(model=mj_model, dt=dt)
         return plant, Allocator(plant.model)
-    raise UsageError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")
+    except ValueError as exc:  # e.g. a model without the tiltquad's rotors or free joint
+        raise UsageError(f"--model: {exc}") from None
 
 
-def fly(plant_name: str, controller: str, duration: float, seed: int) -> tuple[FlightLog, Any]:
-    """One flight of ``controller`` on ``plant_name``, with a progress bar on a terminal.
-    Returns the log and the plant."""
-    plant, allocator = make_plant(plant_name)
-    ctrl = make_controller(controller, plant.params, dt=plant.dt, seed=seed)
+@dataclass
+class FlightSetup:
+    """Everything one flight needs, built and checked before it starts (`setup_flight`)."""
+
+    plant_name: str
+    controller_name: str
+    plant: Any
+    allocator: Any
+    controller: Any
+    faults: FaultSchedule
+    seed: int
+    duration: float
+    log_window: float | None = None
+
+
+def _faults(args: argparse.Namespace, plant: Any, allocator: Any) -> FaultSchedule:
+    items = [("--fail-rotor", f) for f in args.fail_rotor]
+    items += [("--stuck-servo", f) for f in args.stuck_servo]
+    items += [("--gust", f) for f in args.gust]
+    if args.sensor_noise is not None:
+        items.append(("--sensor-noise", args.sensor_noise))
+    for flag, fault in items:
+        try:
+            FaultSchedule.of(fault).check(plant, allocator, args.duration)
+        except ValueError as exc:
+            raise UsageError(f"{flag}: {exc}") from None
+    return FaultSchedule(tuple(f for _, f in items))
+
+
+def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
+    """Build the plant, allocator, controller and faults of one flight from the command line,
+    checking every value (UsageError, one line) before anything runs."""
+    rot, tra = build_gains(args.gain)
+    plant, allocator = make_plant(args.plant, model=args.model, dt=args.dt)
+    try:
+        ctrl = make_controller(controller, plant.params, dt=plant.dt, seed=args.seed,
+                               rotational_gains=rot, translational_gains=tra)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return FlightSetup(args.plant, controller, plant, allocator, ctrl,
+                       _faults(args, plant, allocator), args.seed, args.duration,
+                       getattr(args, "log_window", None))
+
+
+def default_setup(plant_name: str, controller: str, duration: float, seed: int) -> FlightSetup:
+    """The setup of a flight with every option at its default."""
+    args = build_parser().parse_args(["fly", "--plant", plant_name, "--controller", controller,
+                                      "--duration", repr(duration), "--seed", str(seed)])
+    return setup_flight(args, controller)
+
+
+def fly(setup: FlightSetup) -> FlightLog:
+    """Fly one `FlightSetup`, with a progress bar on a terminal."""
     bar = None
     if sys.stderr.isatty():
         from tqdm import tqdm
 
-        bar = tqdm(total=int(round(duration / plant.dt)), unit="step", leave=False,
-                   desc=f"{controller} on {plant_name}")
+        bar = tqdm(total=int(round(setup.duration / setup.plant.dt)), unit="step", leave=False,
+                   desc=f"{setup.controller_name} on {setup.plant_name}")
     last = [0]
 
     def progress(k: int) -> None:
@@ -158,12 +362,22 @@ def fly(plant_name: str, controller: str, duration: float, seed: int) -> tuple[F
             last[0] = k
 
     try:
-        log = simulate(plant, ctrl, duration, allocator=allocator, seed=seed,
-                       plant_name=plant_name, progress=progress)
+        return simulate(setup.plant, setup.controller, setup.duration,
+                        allocator=setup.allocator, seed=setup.seed,
+                        plant_name=setup.plant_name, progress=progress, faults=setup.faults,
+                        log_window=setup.log_window)
     finally:
         if bar is not None:
             bar.close()
-    return log, plant
+
+
+def flight_output(path: Path, status: str) -> Path:
+    """Where an output of a flight that ended with ``status`` is written: ``path``, unless the
+    flight did not complete and a file is already there; then beside it, ``NAME.STATUS.EXT``
+    (e.g. ``flight.diverged.rrd``), so a failed run never replaces an existing result."""
+    if status == "completed" or not path.exists():
+        return path
+    return path.with_name(f"{path.stem}.{status}{path.suffix}")
 
 
 def _write_rrd(log: FlightLog, plant: Any, path: Path) -> None:
@@ -193,32 +407,61 @@ def summary_table(metrics: dict[str, dict[str, Any]]) -> str:
     return "\n".join([line(header), line(["-" * w for w in widths])] + [line(r) for r in rows])
 
 
+def _report_stop(log: FlightLog) -> None:
+    if log.status != "completed":
+        print(f"tiltquad: flight {log.status} at t = {log.duration_s:.3f} s: {log.message}",
+              file=sys.stderr)
+
+
+def _notable(event: tuple[float, str, str]) -> bool:
+    """Events worth a line on the terminal: faults, errors, the saturation summary, the exit
+    (the saturation changes themselves are in the log)."""
+    t, level, text = event
+    return (level == "ERROR" or text.startswith(("fault", "exit", "gust"))
+            or text.startswith("allocation saturated in"))
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     for path, what in ((args.metrics, "--metrics"), (args.rrd, "--rrd")):
         if path is not None:
             check_writable(path, what)
-    log, plant = fly(args.plant, args.controller, args.duration, args.seed)
+    if args.metrics is not None and args.rrd is not None and (
+        args.metrics.resolve() == args.rrd.resolve()
+    ):
+        raise UsageError(f"--metrics and --rrd name the same file {str(args.rrd)!r}")
+    setup = setup_flight(args, args.controller)
+    log = fly(setup)
     m = flight_metrics(log, args.duration)
-    print(summary_table({args.controller: m}))
-    if log.status != "completed":
-        print(f"flight stopped: {log.status}: {log.message}")
-    if args.metrics is not None:
-        write_json(args.metrics, m)
-        print(f"metrics written to {args.metrics}")
-    if args.rrd is not None:
-        _write_rrd(log, plant, args.rrd)
-        print(f"flight log written to {args.rrd} (replay: rerun {args.rrd})")
-    return 0 if log.status == "completed" else 1
+    m["events"] = [list(e) for e in log.events]
+    print(summary_table({args.controller: {k: v for k, v in m.items() if k != "events"}}))
+    for t, level, text in filter(_notable, log.events):
+        print(f"  [{t:7.3f} s] {level:5s} {text}")
+    _report_stop(log)
+    for path, write, what in (
+        (args.rrd, lambda p: _write_rrd(log, setup.plant, p), "flight log"),
+        (args.metrics, lambda p: write_json(p, m), "metrics"),
+    ):
+        if path is None:
+            continue
+        target = flight_output(path, log.status)
+        write(target)
+        kept = f" ({path} kept as it was)" if target != path else ""
+        replay = f" (replay: rerun {target})" if what == "flight log" else ""
+        print(f"{what} written to {target}{kept}{replay}")
+    return EXIT_COMPLETED if log.status == "completed" else EXIT_STOPPED
 
 
-def compare(plant: str, duration: float, seed: int, out: Path) -> dict[str, dict[str, Any]]:
-    """Fly AFTNC and ANC on the same plant and seed; write metrics.json and the figures."""
+def compare(setups: list[FlightSetup], out: Path) -> dict[str, dict[str, Any]]:
+    """Fly the setups (AFTNC and ANC on the same plant, seed and faults); write metrics.json
+    and the figures into ``out``."""
     from .plots import paper_figures
 
-    check_folder(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
-    logs = [fly(plant, name, duration, seed)[0] for name in CONTROLLERS]
+    logs = [fly(s) for s in setups]
+    duration = setups[0].duration
     metrics = {log.controller: flight_metrics(log, duration) for log in logs}
+    for log in logs:
+        _report_stop(log)
     write_json(out / "metrics.json", metrics)
     paths = paper_figures(logs, out)
     print(summary_table(metrics))
@@ -227,8 +470,11 @@ def compare(plant: str, duration: float, seed: int, out: Path) -> dict[str, dict
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    metrics = compare(args.plant, args.duration, args.seed, args.out)
-    return 0 if all(m["status"] == "completed" for m in metrics.values()) else 1
+    check_folder(args.out, "--out")
+    setups = [setup_flight(args, name) for name in CONTROLLERS]
+    metrics = compare(setups, args.out)
+    done = all(m["status"] == "completed" for m in metrics.values())
+    return EXIT_COMPLETED if done else EXIT_STOPPED
 
 
 def cmd_allocate(args: argparse.Namespace) -> int:
@@ -283,34 +529,85 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     out: Path = args.out
     check_folder(out, "--out")
+    setup = default_setup("mujoco", "aftnc", args.duration, 0)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"tiltquad demo: the paper's {args.duration:g} s 6-DOF scenario (Sect. 4) flown in MuJoCo "
-          "by AFTNC, through the allocation solver")
-    log, plant = fly("mujoco", "aftnc", args.duration, 0)
+    print(f"tiltquad demo: the paper's {args.duration:g} s 6-DOF scenario (Sect. 4) flown in "
+          "MuJoCo by AFTNC, through the allocation solver")
+    log = fly(setup)
     m = flight_metrics(log, args.duration)
     print(summary_table({"aftnc": m}))
+    _report_stop(log)
     write_json(out / "metrics.json", m)
-    _write_rrd(log, plant, out / "flight.rrd")
+    _write_rrd(log, setup.plant, out / "flight.rrd")
     figures = paper_figures([log], out)
     print(f"\nstatus: {log.status} {log.message}")
-    print(f"wrote {out / 'metrics.json'}, {out / 'flight.rrd'} and {len(figures)} figures in {out}/")
+    print(f"wrote {out / 'metrics.json'}, {out / 'flight.rrd'} and {len(figures)} figures in "
+          f"{out}/")
     print(f"replay the flight: .venv/bin/rerun {out / 'flight.rrd'}")
-    return 0 if log.status == "completed" else 1
+    return EXIT_COMPLETED if log.status == "completed" else EXIT_STOPPED
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:  # unwind, so temporary files are removed
+    raise _Terminated()
+
+
+#: Options whose values may start with '-' (a negative force or a negative, invalid sigma):
+#: argparse would read "--gust -3,0,0@1-2" as two options, so such values are joined first.
+_SIGNED_VALUES = ("--gust", "--sensor-noise", "--gain", "--fail-rotor", "--stuck-servo")
+
+
+def _join_signed_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a in _SIGNED_VALUES and nxt[:1] == "-" and nxt[1:2] in tuple("0123456789."):
+            out.append(f"{a}={nxt}")
+            i += 2
+        else:
+            out.append(a)
+            i += 1
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `tiltquad` console script; returns the exit code."""
+    """Entry point of the `tiltquad` console script; returns the exit code (module
+    docstring). Set TILTQUAD_TRACEBACK=1 to see the traceback of an unexpected error."""
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(
+            _join_signed_values(list(sys.argv[1:] if argv is None else argv)))
         handler = {"fly": cmd_fly, "compare": cmd_compare, "allocate": cmd_allocate,
                    "inspect": cmd_inspect, "demo": cmd_demo}[args.command]
         return handler(args)
     except UsageError as exc:
-        print(f"tiltquad: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"tiltquad: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        print("tiltquad: interrupted", file=sys.stderr)
+        print("tiltquad: interrupted (files being written were left as they were)",
+              file=sys.stderr)
         return 130
+    except _Terminated:
+        print("tiltquad: terminated (files being written were left as they were)",
+              file=sys.stderr)
+        return 143
+    except Exception as exc:  # noqa: BLE001 - one line instead of a traceback
+        if os.environ.get("TILTQUAD_TRACEBACK"):
+            raise
+        text = " ".join(str(exc).split()) or "(no message)"
+        print(f"tiltquad: error: the run failed: {type(exc).__name__}: {text} (files being "
+              "written were left as they were; TILTQUAD_TRACEBACK=1 shows the traceback)",
+              file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

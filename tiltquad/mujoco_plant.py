@@ -34,6 +34,13 @@ Two command modes (`MujocoPlant.step`):
   are zero and the gimbals are held at zero tilt by their servos. For cross-checks against
   `PaperPlant` and for controller development without allocation.
 
+Faults (`tiltquad.faults`, driven by `tiltquad.sim.simulate`): `MujocoPlant.fail_rotor` forces a
+rotor's thrust command and lagged thrust to 0 from now on, `MujocoPlant.stick_joint` holds a
+hinge's position command at the angle the joint has now, and `MujocoPlant.set_external_force`
+adds a world-frame force at the core's centre of mass (a gust) to ``xfrc_applied`` at every
+physics substep. `reset` clears them all. No command reaches ``data.ctrl`` unless it is finite
+(`ValueError` naming the field otherwise).
+
 Invalid physics raises `PhysicsError` (as dm_control does): MuJoCo resets the data when qpos,
 qvel or qacc turn non-finite, which the plant detects after every physics step.
 """
@@ -58,7 +65,7 @@ from .model import (
 from .state import State, VehicleParams, Wrench
 from .uncertainty import Sinusoids, Uncertainty
 
-__all__ = ["ActuatorCommand", "MujocoPlant", "PhysicsError"]
+__all__ = ["ActuatorCommand", "MujocoPlant", "NonFiniteCommandError", "PhysicsError"]
 
 FLOOR_GEOM = "floor"
 """Name of the floor geom of ``models/scene.xml`` (used by `MujocoPlant.touching_floor`)."""
@@ -83,6 +90,11 @@ class PhysicsError(RuntimeError):
         super().__init__(f"MuJoCo physics became invalid at t = {t:.6f} s: {cause}")
         self.t = t
         self.cause = cause
+
+
+class NonFiniteCommandError(ValueError):
+    """A command that would write NaN or inf into ``data.ctrl`` was refused (nothing was
+    written); the message names the field."""
 
 
 @dataclass(frozen=True)
@@ -321,7 +333,96 @@ class MujocoPlant:
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._failed: PhysicsError | None = None
         self._warning_total = self._count_warnings() if self.strict else 0
+        self._failed_rotors: tuple[int, ...] = ()
+        self._stuck: dict[str, tuple[str, int, float]] = {}
+        self._faulted = False
+        self._gust = (0.0, 0.0, 0.0)
         return self.state
+
+    # ----------------------------------------------------------------------------------------
+    # Faults (tiltquad.faults)
+
+    def fail_rotor(self, index: int) -> None:
+        """Rotor ``index`` (0-based; MJCF ``thrust{index+1}``) produces no thrust from now on:
+        its thrust command and its lagged thrust (the activation) are set to 0 at once and every
+        later command's thrust for it is replaced by 0. Cleared by `reset`.
+
+        Raises:
+            ValueError: ``index`` is not a rotor index 0..n-1.
+        """
+        i = self._rotor_index(index)
+        if i not in self._failed_rotors:
+            self._failed_rotors = tuple(sorted(self._failed_rotors + (i,)))
+        d = self.data
+        d.ctrl[int(self.geometry.thrust_actuator_id[i])] = 0.0
+        d.act[int(self.model.actuator_actadr[self.geometry.thrust_actuator_id[i]])] = 0.0
+        speed = np.array(self._rotor_speed, dtype=float)
+        speed[i] = 0.0
+        self._rotor_speed = speed
+        self._faulted = True
+
+    def stick_joint(self, name: str) -> float:
+        """Hinge ``name`` (``"servo{i}"`` or ``"push{i}"``, 1-based) holds the angle it has now:
+        its position actuator's command is set to the measured joint angle and every later
+        command for it is replaced by that angle. Cleared by `reset`. Returns the angle, rad.
+
+        Raises:
+            ValueError: no such hinge.
+        """
+        name = str(name)
+        kind = "servo" if name.startswith("servo") else "push" if name.startswith("push") else ""
+        try:
+            i = int(name[len(kind):]) - 1 if kind else -1
+        except ValueError:
+            i = -1
+        if not 0 <= i < self._n:
+            raise ValueError(f"no hinge {name!r}: the hinges are servo1..{self._n}, "
+                             f"push1..{self._n}")
+        adr = (self._servo_qposadr if kind == "servo" else self._push_qposadr)[i]
+        angle = float(self.data.qpos[adr])
+        ids = self.geometry.servo_actuator_id if kind == "servo" else self.geometry.push_actuator_id
+        self.data.ctrl[int(ids[i])] = angle
+        self._stuck[name] = (kind, i, angle)
+        self._faulted = True
+        return angle
+
+    def set_external_force(self, force: np.ndarray | tuple[float, float, float]) -> None:
+        """An extra constant force (world frame, N) at the core's centre of mass from the next
+        physics step on, added to ``xfrc_applied`` with the damping (a wind gust); (0, 0, 0)
+        removes it. Cleared by `reset`.
+
+        Raises:
+            ValueError: not 3 finite numbers.
+        """
+        try:
+            fx, fy, fz = (float(v) for v in force)
+        except (TypeError, ValueError):
+            raise ValueError(f"external force must be 3 numbers (N), got {force!r}") from None
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            raise ValueError(f"external force must be finite, got {force!r}")
+        self._gust = (fx, fy, fz)
+
+    @property
+    def failed_rotors(self) -> tuple[int, ...]:
+        """Failed rotors (0-based), sorted."""
+        return self._failed_rotors
+
+    @property
+    def stuck_joints(self) -> dict[str, float]:
+        """Stuck hinges and the angle each holds, rad."""
+        return {name: angle for name, (_, _, angle) in self._stuck.items()}
+
+    @property
+    def external_force(self) -> tuple[float, float, float]:
+        """The extra world-frame force (gust) applied now, N."""
+        return self._gust
+
+    def _rotor_index(self, index: int) -> int:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not (
+            0 <= index < self._n
+        ):
+            raise ValueError(f"rotor index must be an integer in 0..{self._n - 1}, got {index!r}")
+        return int(index)
 
     def set_state(
         self,
@@ -334,6 +435,9 @@ class MujocoPlant:
         position xi (m) and velocity xi_dot (m/s) in the world frame, ZYX Euler angles eta
         (rad), body rates omega_b (rad/s). Time, gimbals and rotors are kept; the acceleration
         estimate of the mid-step prediction is cleared. Returns the new state."""
+        for name, value in (("xi", xi), ("xi_dot", xi_dot), ("eta", eta), ("omega_b", omega_b)):
+            if value is not None and not np.all(np.isfinite(np.asarray(value, dtype=float))):
+                raise ValueError(f"set_state: {name} must be finite, got {value!r}")
         q, v = self._qpos_free, self._qvel_free
         if xi is not None:
             q[0:3] = xi
@@ -386,7 +490,8 @@ class MujocoPlant:
 
         Raises:
             ValueError: a command field is not finite or has the wrong length (the message
-                names it).
+                names it; a non-finite value is refused as `NonFiniteCommandError` and nothing
+                is written to ``data.ctrl``).
             TypeError: ``command`` is neither.
             PhysicsError: MuJoCo reported a diverged state (then call `reset`); with
                 ``strict``, any new MuJoCo warning.
@@ -435,7 +540,7 @@ class MujocoPlant:
         rotation R_m of the quaternion turned by omega_b h/2 + a_omega h^2/8 (body frame).
         Then, with the ideal wrench (u, tau_b) (zero in actuator mode):
 
-            xfrc_applied[core] = [R_m u + F_f(v_m, d(t + h/2)),
+            xfrc_applied[core] = [R_m u + F_f(v_m, d(t + h/2)) + F_gust,
                                   R_m (tau_b + tau_f^b(omega_m, g(t + h/2)))]
             body_inertia[core] = I_core(0) + variation(t + h/2)
         """
@@ -478,10 +583,11 @@ class MujocoPlant:
         cz -= (g2 + ga2 * sin(gw2 * t + gp2)) * abs(rm) * rm
         # World-frame force: R u + F_f = -d |xi_dot| xi_dot (Table 2).
         (d0, da0, dw0, dp0), (d1, da1, dw1, dp1), (d2, da2, dw2, dp2) = self._ddamp
+        gx, gy, gz = self._gust  # external force (a gust), world frame
         self._xfrc[:] = (
-            r00 * ux + r01 * uy + r02 * uz - (d0 + da0 * sin(dw0 * t + dp0)) * abs(vx) * vx,
-            r10 * ux + r11 * uy + r12 * uz - (d1 + da1 * sin(dw1 * t + dp1)) * abs(vy) * vy,
-            r20 * ux + r21 * uy + r22 * uz - (d2 + da2 * sin(dw2 * t + dp2)) * abs(vz) * vz,
+            r00 * ux + r01 * uy + r02 * uz - (d0 + da0 * sin(dw0 * t + dp0)) * abs(vx) * vx + gx,
+            r10 * ux + r11 * uy + r12 * uz - (d1 + da1 * sin(dw1 * t + dp1)) * abs(vy) * vy + gy,
+            r20 * ux + r21 * uy + r22 * uz - (d2 + da2 * sin(dw2 * t + dp2)) * abs(vz) * vz + gz,
             r00 * cx + r01 * cy + r02 * cz,
             r10 * cx + r11 * cy + r12 * cz,
             r20 * cx + r21 * cy + r22 * cz,
@@ -535,18 +641,47 @@ class MujocoPlant:
                 f"has {n} rotors"
             )
         kf = self._kf
-        thrust = [min(kf * w * w, t_max) for w, t_max in zip(speed.tolist(), self._thrust_max_list)]
+        speed_l = speed.tolist()
+        thrust = [min(kf * w * w, t_max) for w, t_max in zip(speed_l, self._thrust_max_list)]
+        servo_l, push_l = servo.tolist(), push.tolist()
+        if self._faulted:
+            speed = self._apply_faults(thrust, servo_l, push_l, speed)
+        values = thrust + servo_l + push_l
+        # ActuatorCommand checks finiteness when built; this guard is the last line before
+        # data.ctrl (one sum: NaN and inf propagate into it; an infinite speed would be
+        # clipped to T_max silently, so the speeds are summed too).
+        if not math.isfinite(sum(values) + sum(speed_l)):
+            self._reject(speed_l, servo_l, push_l)
         if self._ctrl_all is not None:  # thrust, servo, push actuators consecutive: one write
-            self._ctrl_all[:] = thrust + servo.tolist() + push.tolist()
+            self._ctrl_all[:] = values
         else:
             ctrl = self.data.ctrl
             ctrl[self._thrust_act] = thrust
-            ctrl[self._servo_act] = servo
-            ctrl[self._push_act] = push
+            ctrl[self._servo_act] = servo_l
+            ctrl[self._push_act] = push_l
         self._rotor_speed = speed
         if self._mode != "actuator":
             self._wrench = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             self._mode = "actuator"
+
+    def _apply_faults(self, thrust: list[float], servo: list[float], push: list[float],
+                      speed: np.ndarray) -> np.ndarray:
+        if self._failed_rotors:
+            speed = np.array(speed, dtype=float)
+            for i in self._failed_rotors:
+                thrust[i] = 0.0
+                speed[i] = 0.0
+        for kind, i, angle in self._stuck.values():
+            (servo if kind == "servo" else push)[i] = angle
+        return speed
+
+    @staticmethod
+    def _reject(speed: list[float], servo: list[float], push: list[float]) -> None:
+        for name, values in (("rotor_speed", speed), ("servo", servo), ("push", push)):
+            if not all(map(math.isfinite, values)):
+                raise NonFiniteCommandError(
+                    f"non-finite {name} command {values} refused: nothing was written to "
+                    "data.ctrl")
 
     def hover_command(self) -> ActuatorCommand:
         """Untilted gimbals and every rotor at the hover speed sqrt(m g / (n k_f))."""

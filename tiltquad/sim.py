@@ -4,7 +4,14 @@ of the plant, recorded into a `FlightLog`.
 Exit statuses: ``completed``; ``diverged`` (a non-finite state or command, or a tracking error
 beyond `RUNAWAY_ERROR`); ``singularity`` (|theta| within `SINGULARITY_MARGIN` of pi/2, where
 eq. (2) and the paper's controllers break down); ``floor`` (the MuJoCo vehicle touched the
-ground). Whatever was recorded up to the exit is kept.
+ground). Each gives the time and the cause in ``FlightLog.message`` and a last event. Whatever
+was recorded up to the exit is kept; a logged row that holds a non-finite value (the state at
+the step that diverged) is reported as an ERROR event naming the fields.
+
+Faults (`tiltquad.faults.FaultSchedule`, ``simulate(..., faults=...)``) act from the first
+control step at or after their time and are logged as WARN events. Long flights can keep only
+the last ``log_window`` seconds of rows (a ring buffer) with running statistics of the whole
+flight in ``FlightLog.stats``, so memory does not grow with the flight's length.
 """
 
 from __future__ import annotations
@@ -17,9 +24,11 @@ from typing import Any, Callable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from . import frames
 from .control import SixDofController
+from .faults import NOISE_STREAM, FaultSchedule, Gust, RotorFailure, SensorNoise, StuckJoint
 from .plants import Plant, true_f13, true_f2
-from .state import Wrench
+from .state import State, Wrench
 from .trajectories import PAPER_REFERENCE, Reference
 
 STATUSES = ("completed", "diverged", "singularity", "floor")
@@ -30,11 +39,15 @@ RUNAWAY_ERROR = 100.0
 #: P1/P2 excitation (lambda_min, rank) is sampled every this many control steps (the dense
 #: P2 needs a full eigendecomposition, about 1 ms).
 EXCITATION_EVERY = 100
+#: At most this many allocation saturation changes are listed as events; later ones are
+#: counted, and the count is reported at the exit (keeps the event list bounded).
+SATURATION_EVENTS_MAX = 200
 
 
 @dataclass
 class FlightLog:
-    """Everything one flight recorded, one row per control step (N rows, t = k dt).
+    """Everything one flight recorded, one row per control step (N rows, t = k dt; with a
+    ``log_window`` the last N rows only, t starting at ``t[0] > 0``).
 
     Arrays of shape (N, 3) unless noted: eta, eta_d (rad), eta_dot (rad/s); xi, xi_d (m),
     xi_dot (m/s); force (N, body), torque (N m, body); alpha1 (rad/s), alpha1_dot (rad/s^2),
@@ -87,14 +100,32 @@ class FlightLog:
     wrench_achieved: np.ndarray | None = None  # (N, 6) body wrench the actuators produce
     alloc_margin: np.ndarray | None = None  # (N,) allocation margin (see allocation.py)
     alloc_feasible: np.ndarray | None = None  # (N,) bool
+    alloc_residual: np.ndarray | None = None  # (N, 6) achieved - demanded wrench when not
+    # feasible (0 when feasible), [N; N m]: the attitude priority of the allocator
     #: (t, level, text) events: saturation begins/ends, faults, exit. level: INFO/WARN/ERROR.
     events: list[tuple[float, str, str]] = field(default_factory=list)
+    #: Statistics of every row flown (also those a ``log_window`` dropped): rows_flown,
+    #: rows_kept, rms_eta_err, rms_xi_err (3 each: RMS of eta - eta_d, rad, and xi - xi_d, m),
+    #: max_abs_eta_err, max_abs_xi_err (3 each), and with an allocator saturated_steps,
+    #: alloc_margin_min, torque_error_max (N m), force_error_max (N) over the saturated steps.
+    stats: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
         """Simulated time actually flown, s."""
         return float(self.t[-1]) if self.t.size else 0.0
+
+    def tracking_rms(self, a: float, b: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per-axis RMS of eta - eta_d (rad) and xi - xi_d (m) over the rows a <= t <= b (s),
+        each (3,); None unless the log holds rows from a to b (a flight that stopped before
+        b, or a ring buffer that dropped a)."""
+        t = self.t
+        if not t.size or a > b or t[0] > a + 1e-9 or t[-1] < b - 1e-9:
+            return None
+        sel = (t >= a - 1e-9) & (t <= b + 1e-9)
+        e_eta, e_xi = (self.eta - self.eta_d)[sel], (self.xi - self.xi_d)[sel]
+        return np.sqrt(np.mean(e_eta**2, axis=0)), np.sqrt(np.mean(e_xi**2, axis=0))
 
 
 def _alloc(n: int, width: int | None = 3) -> np.ndarray:
@@ -111,6 +142,8 @@ def simulate(
     seed: int = 0,
     plant_name: str = "paper",
     progress: Callable[[int], None] | None = None,
+    faults: FaultSchedule | None = None,
+    log_window: float | None = None,
 ) -> FlightLog:
     """Fly ``controller`` on ``plant`` for ``duration`` s along ``reference``.
 
@@ -118,8 +151,22 @@ def simulate(
     servo and push angles and rotor speeds (`tiltquad.mujoco_plant.ActuatorCommand`) for a
     `MujocoPlant`; without one the wrench goes to the plant as it is (the paper plant, or the
     MuJoCo plant's ideal-wrench mode). The controller's period must equal the plant's control
-    period. ``progress`` is called with the number of steps done every 1000 steps. Returns a
-    `FlightLog` whose status says how the run ended.
+    period. ``progress`` is called with the number of steps done every 1000 steps.
+
+    Args:
+        faults: faults to inject (`tiltquad.faults`); each is logged as an event. Rotor
+            failures are passed to the allocator (``failed=``) from their time on.
+        log_window: keep only the last ``log_window`` s of rows (a ring buffer; memory bounded
+            whatever the duration); ``FlightLog.stats`` still covers every row flown. None
+            (default) keeps every row.
+
+    Returns:
+        A `FlightLog` whose status says how the run ended (module docstring).
+
+    Raises:
+        ValueError: a non-positive duration or log window, different control periods, an
+            allocator without a MuJoCo plant, or a fault that does not apply to this plant or
+            starts after the flight (the message names it). Nothing has run then.
     """
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
@@ -127,93 +174,118 @@ def simulate(
         raise ValueError(
             f"controller period {controller.dt} s differs from the plant's {plant.dt} s"
         )
+    if log_window is not None and not (math.isfinite(log_window) and log_window > 0):
+        raise ValueError(f"log_window must be a positive number of seconds, got {log_window!r}")
+    mujoco_run = hasattr(plant, "achieved_wrench")
+    if allocator is not None and not mujoco_run:
+        raise ValueError("an allocator needs a MuJoCo plant (the paper plant takes wrenches)")
+    faults = faults if faults is not None else FaultSchedule()
+    faults.check(plant, allocator, duration)
     dt = plant.dt
     steps = int(round(duration / dt))
     n = steps + 1
-    ne = n // EXCITATION_EVERY + 1
+    size = n if log_window is None else max(2, min(n, int(round(log_window / dt))))
+    ne = n // EXCITATION_EVERY + 1 if size == n else size // EXCITATION_EVERY + 2
     vec3 = ("eta", "eta_d", "eta_dot", "xi", "xi_d", "xi_dot", "alpha1", "alpha1_dot",
             "alpha2_dot", "force", "torque", "f13_hat", "f13_true", "f2_hat", "f2_true")
     log = FlightLog(
-        controller=controller.name, plant=plant_name, seed=seed, dt=dt, t=np.arange(n) * dt,
-        **{name: _alloc(n) for name in vec3},
-        **{name: _alloc(n, None) for name in ("w_c_norm", "w_b_norm", "l1_norm", "l2_norm")},
+        controller=controller.name, plant=plant_name, seed=seed, dt=dt, t=np.arange(size) * dt,
+        **{name: _alloc(size) for name in vec3},
+        **{name: _alloc(size, None) for name in ("w_c_norm", "w_b_norm", "l1_norm", "l2_norm")},
         exc_t=np.full(ne, np.nan), p1_lambda_min=np.full(ne, np.nan),
         p1_rank=np.full(ne, -1), p2_lambda_min=np.full(ne, np.nan), p2_rank=np.full(ne, -1),
     )
     params, unc = plant.params, plant.uncertainty
     rot, tra = controller.rotational, controller.translational
     has_p = hasattr(rot, "scheme")
-    mujoco_run = hasattr(plant, "achieved_wrench")
     if mujoco_run:
         for name, width in (("quat", 4), ("servo", 4), ("push", 4), ("rotor_speed", 4),
                             ("thrust", 4), ("wrench_achieved", 6)):
-            setattr(log, name, _alloc(n, width))
+            setattr(log, name, _alloc(size, width))
+        from .mujoco_plant import NonFiniteCommandError as refused
+    else:  # the paper plant: no MuJoCo import
+        refused = _NeverRaised
     if allocator is not None:
         from .mujoco_plant import ActuatorCommand
 
-        if not mujoco_run:
-            raise ValueError("an allocator needs a MuJoCo plant (the paper plant takes wrenches)")
-        log.alloc_margin = _alloc(n, None)
-        log.alloc_feasible = np.zeros(n, dtype=bool)
+        log.alloc_margin = _alloc(size, None)
+        log.alloc_feasible = np.zeros(size, dtype=bool)
+        log.alloc_residual = np.zeros((size, 6))
     controller.reset()
     state = plant.reset()
+    timeline = _Timeline(faults, plant, log, dt, n, size)
+    noise = _Noise(faults.noise, seed) if faults.noise is not None else None
+    next_event = timeline.next_step()
     start = time.perf_counter()
-    status, message, k = "completed", "", 0
-    previous, saturated = None, False
+    status, message, k, j, base = "completed", "", 0, 0, 0
+    previous, saturated, changes, failed = None, False, 0, None
     with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
         for k in range(n):
-            out = controller.update(state, reference)
+            if k == next_event:  # a fault starts or ends, or the ring buffer wraps
+                next_event = timeline.fire(k, state.t)
+                base, failed = timeline.base, timeline.failed
+            j = k - base
+            seen = state if noise is None else noise(state)
+            out = controller.update(seen, reference)
             r, tr = out.rotational, out.translational
-            log.eta[k] = state.eta
-            log.eta_d[k] = state.eta - r.error
-            log.eta_dot[k] = state.eta_dot
-            log.xi[k] = state.xi
-            log.xi_d[k] = state.xi - tr.error
-            log.xi_dot[k] = state.xi_dot
-            log.alpha1[k] = r.alpha
-            log.alpha1_dot[k] = r.alpha_dot
-            log.alpha2_dot[k] = tr.alpha_dot
-            log.force[k] = out.wrench.force
-            log.torque[k] = out.wrench.torque
-            log.f13_hat[k] = r.estimate
-            log.f2_hat[k] = tr.estimate
+            log.eta[j] = state.eta
+            log.eta_d[j] = seen.eta - r.error
+            log.eta_dot[j] = state.eta_dot
+            log.xi[j] = state.xi
+            log.xi_d[j] = seen.xi - tr.error
+            log.xi_dot[j] = state.xi_dot
+            log.alpha1[j] = r.alpha
+            log.alpha1_dot[j] = r.alpha_dot
+            log.alpha2_dot[j] = tr.alpha_dot
+            log.force[j] = out.wrench.force
+            log.torque[j] = out.wrench.torque
+            log.f13_hat[j] = r.estimate
+            log.f2_hat[j] = tr.estimate
             if has_p:
-                log.w_c_norm[k] = rot.scheme.weight_norm()
-                log.w_b_norm[k] = tra.scheme.weight_norm()
-                log.l1_norm[k] = math.sqrt(float(rot.scheme.leak_norms @ rot.scheme.leak_norms))
-                log.l2_norm[k] = math.sqrt(float(tra.scheme.leak_norms @ tra.scheme.leak_norms))
+                log.w_c_norm[j] = rot.scheme.weight_norm()
+                log.w_b_norm[j] = tra.scheme.weight_norm()
+                log.l1_norm[j] = math.sqrt(float(rot.scheme.leak_norms @ rot.scheme.leak_norms))
+                log.l2_norm[j] = math.sqrt(float(tra.scheme.leak_norms @ tra.scheme.leak_norms))
                 if k % EXCITATION_EVERY == 0:
-                    j = k // EXCITATION_EVERY
+                    je = (k // EXCITATION_EVERY) % ne
                     e1, e2 = rot.excitation(), tra.excitation()
-                    log.exc_t[j] = state.t
-                    log.p1_lambda_min[j], log.p1_rank[j] = e1.lambda_min, e1.rank
-                    log.p2_lambda_min[j], log.p2_rank[j] = e2.lambda_min, e2.rank
+                    log.exc_t[je] = state.t
+                    log.p1_lambda_min[je], log.p1_rank[je] = e1.lambda_min, e1.rank
+                    log.p2_lambda_min[je], log.p2_rank[je] = e2.lambda_min, e2.rank
             else:
-                log.w_c_norm[k] = np.linalg.norm(rot.w13)
-                log.w_b_norm[k] = np.linalg.norm(tra.w)
+                log.w_c_norm[j] = np.linalg.norm(rot.w13)
+                log.w_b_norm[j] = np.linalg.norm(tra.w)
             status, message = _check(state, out, k)
             command: Any = out.wrench
             if allocator is not None and status == "completed":
-                previous = allocator.allocate(out.wrench.as_vector(), previous)
-                command = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
-                log.alloc_margin[k] = previous.margin
-                log.alloc_feasible[k] = previous.feasible
+                previous = allocator.allocate(out.wrench.as_vector(), previous, failed)
+                try:
+                    command = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
+                except ValueError as exc:  # not expected: the allocator's commands are finite
+                    status, message = "diverged", f"allocation at t = {state.t:.3f} s: {exc}"
+                log.alloc_margin[j] = previous.margin
+                log.alloc_feasible[j] = previous.feasible
+                log.alloc_residual[j] = previous.residual
                 if not previous.feasible:  # the filters must see what the plant gets
                     achieved = previous.achieved
                     controller.applied(Wrench(achieved[:3], achieved[3:]))
                 if previous.feasible == saturated:
                     saturated = not previous.feasible
-                    text = (f"allocation saturated ({', '.join(previous.active) or 'limits'}), "
-                            f"margin {previous.margin:.3g}" if saturated else
-                            f"allocation feasible again, margin {previous.margin:.3g}")
-                    log.events.append((state.t, "WARN" if saturated else "INFO", text))
+                    changes += 1
+                    if changes <= SATURATION_EVENTS_MAX:
+                        log.events.append((state.t, "WARN" if saturated else "INFO",
+                                           _saturation_text(previous, saturated)))
+            elif allocator is not None:  # the last row, not allocated (a ring may hold an
+                log.alloc_margin[j] = np.nan  # older row's values there)
+                log.alloc_feasible[j] = False
+                log.alloc_residual[j] = np.nan
             if mujoco_run:
-                log.quat[k] = plant.quat
-                log.servo[k] = plant.servo
-                log.push[k] = plant.push
-                log.thrust[k] = plant.thrust
+                log.quat[j] = plant.quat
+                log.servo[j] = plant.servo
+                log.push[j] = plant.push
+                log.thrust[j] = plant.thrust
                 # The command issued at this step (the plant's is still the previous one).
-                log.rotor_speed[k] = previous.rotor_speed if allocator is not None else 0.0
+                log.rotor_speed[j] = previous.rotor_speed if allocator is not None else 0.0
                 if status == "completed" and plant.touching_floor():
                     status = "floor"
                     message = f"the vehicle touched the floor at t = {state.t:.3f} s"
@@ -221,13 +293,14 @@ def simulate(
                 break
             try:
                 state = plant.step(command)
-            except RuntimeError as exc:  # mujoco_plant.PhysicsError
+            except (RuntimeError, refused) as exc:  # PhysicsError, a refused NaN command
                 status, message = "diverged", str(exc)
                 break
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1)
-    if k < steps:
-        _truncate_log(log, k + 1)
+    log.wall_s = time.perf_counter() - start
+    timeline.stats.fold(log, j + 1)
+    _finish_rows(log, k, j, base, size, dt)
     if mujoco_run:
         if allocator is not None:  # A f of the measured gimbal angles and actual thrusts
             from .model import wrenches_from_angles
@@ -236,14 +309,239 @@ def simulate(
                                                           log.thrust)
         else:  # ideal-wrench mode: the wrench applied is the one commanded
             log.wrench_achieved[:] = np.hstack([log.force, log.torque])
-    log.f13_true[:] = true_f13(log.t, log.eta, log.eta_dot, log.alpha1, log.alpha1_dot,
-                               params, unc)
+    log.f13_true[:] = true_f13(log.t, log.eta, log.eta_dot, log.alpha1,
+                               log.alpha1_dot, params, unc)
     log.f2_true[:] = true_f2(log.t, log.xi_dot, log.alpha2_dot, params, unc)
-    log.wall_s = time.perf_counter() - start
     log.status, log.message = status, message
+    log.stats = timeline.stats.result(k + 1, log.t.size)
+    if changes > SATURATION_EVENTS_MAX:
+        log.events.append((log.duration_s, "INFO", f"{changes - SATURATION_EVENTS_MAX} more "
+                           "allocation saturation changes not listed"))
+    if log.stats.get("saturated_steps"):
+        st = log.stats
+        log.events.append((log.duration_s, "INFO", (
+            f"allocation saturated in {st['saturated_steps']} of {st['rows_flown']} steps; "
+            f"largest torque error {st['torque_error_max']:.3g} N m, largest force error "
+            f"{st['force_error_max']:.3g} N (the allocator gives the torque, i.e. the "
+            "attitude, priority over the force)")))
+    _report_non_finite(log)
     log.events.append((log.duration_s, "INFO" if status == "completed" else "ERROR",
                        f"exit: {status}" + (f" ({message})" if message else "")))
     return log
+
+
+class _NeverRaised(Exception):
+    pass
+
+
+def _first_step(t: float, dt: float) -> int:
+    """Index of the first control step with k dt >= t."""
+    return max(0, math.ceil(t / dt - 1e-9))
+
+
+def _saturation_text(answer: Any, saturated: bool) -> str:
+    if not saturated:
+        return f"allocation feasible again, margin {answer.margin:.3g}"
+    res = answer.residual
+    how = answer.stage + (f" {answer.qp_step}" if answer.qp_step else "")
+    return (f"allocation saturated ({how}: torque error {float(np.linalg.norm(res[3:])):.3g} "
+            f"N m, force error {float(np.linalg.norm(res[:3])):.3g} N; "
+            f"{', '.join(answer.active) or 'limits'}), margin {answer.margin:.3g}")
+
+
+class _Noise:
+    """Seeded Gaussian noise on the state the controller sees (`tiltquad.faults.SensorNoise`),
+    drawn in blocks of `BLOCK` steps."""
+
+    BLOCK = 1000
+
+    def __init__(self, noise: SensorNoise, seed: int) -> None:
+        self._rng = np.random.default_rng([NOISE_STREAM, noise.seed if noise.seed is not None
+                                           else seed])
+        self._sigma = noise.sigmas
+        self._i = self.BLOCK
+        self._block = np.empty((0, 12))
+
+    def __call__(self, state: State) -> State:
+        if self._i == self.BLOCK:
+            self._block = self._rng.standard_normal((self.BLOCK, 12)) * self._sigma
+            self._i = 0
+        d = self._block[self._i]
+        self._i += 1
+        eta, eta_dot = state.eta + d[6:9], state.eta_dot + d[9:12]
+        return State(state.t, state.xi + d[0:3], state.xi_dot + d[3:6], eta, eta_dot,
+                     frames.r1(eta) @ eta_dot)
+
+
+class _Stats:
+    """Running statistics of the rows flown, folded in block by block (`FlightLog.stats`)."""
+
+    def __init__(self) -> None:
+        self.rows = 0
+        self.sq_eta, self.sq_xi = np.zeros(3), np.zeros(3)
+        self.max_eta, self.max_xi = np.zeros(3), np.zeros(3)
+        self.alloc = False
+        self.saturated, self.margin_min = 0, math.inf
+        self.torque_max, self.force_max = 0.0, 0.0
+
+    def fold(self, log: FlightLog, m: int) -> None:
+        """Add rows [0, m) of the log's buffers."""
+        e_eta, e_xi = log.eta[:m] - log.eta_d[:m], log.xi[:m] - log.xi_d[:m]
+        ok = np.isfinite(e_eta).all(axis=1) & np.isfinite(e_xi).all(axis=1)
+        e_eta, e_xi = e_eta[ok], e_xi[ok]
+        self.rows += int(ok.sum())
+        self.sq_eta += (e_eta**2).sum(axis=0)
+        self.sq_xi += (e_xi**2).sum(axis=0)
+        if e_eta.size:
+            self.max_eta = np.maximum(self.max_eta, np.abs(e_eta).max(axis=0))
+            self.max_xi = np.maximum(self.max_xi, np.abs(e_xi).max(axis=0))
+        if log.alloc_margin is not None:
+            self.alloc = True
+            margin = log.alloc_margin[:m]
+            done = np.isfinite(margin)
+            sat = done & ~log.alloc_feasible[:m].astype(bool)
+            self.saturated += int(sat.sum())
+            if done.any():
+                self.margin_min = min(self.margin_min, float(margin[done].min()))
+            if sat.any():
+                res = log.alloc_residual[:m][sat]
+                self.torque_max = max(self.torque_max, float(np.linalg.norm(res[:, 3:],
+                                                                            axis=1).max()))
+                self.force_max = max(self.force_max, float(np.linalg.norm(res[:, :3],
+                                                                          axis=1).max()))
+
+    def result(self, rows_flown: int, rows_kept: int) -> dict[str, Any]:
+        rows = max(self.rows, 1)
+        out: dict[str, Any] = {
+            "rows_flown": rows_flown,
+            "rows_kept": rows_kept,
+            "rms_eta_err": np.sqrt(self.sq_eta / rows).tolist(),
+            "rms_xi_err": np.sqrt(self.sq_xi / rows).tolist(),
+            "max_abs_eta_err": self.max_eta.tolist(),
+            "max_abs_xi_err": self.max_xi.tolist(),
+        }
+        if self.alloc:
+            out["saturated_steps"] = self.saturated
+            out["alloc_margin_min"] = self.margin_min if math.isfinite(self.margin_min) else None
+            out["torque_error_max"] = self.torque_max
+            out["force_error_max"] = self.force_max
+        return out
+
+
+class _Timeline:
+    """The steps at which something happens outside the control law: a fault starts or ends
+    (applied to the plant, told to the allocator, logged), or the ring buffer of a
+    ``log_window`` wraps (its rows are folded into the running statistics)."""
+
+    def __init__(self, faults: FaultSchedule, plant: Any, log: FlightLog, dt: float, n: int,
+                 size: int) -> None:
+        actions: list[tuple[int, int, Any]] = []
+        for f in faults.faults:
+            if isinstance(f, (RotorFailure, StuckJoint)):
+                actions.append((_first_step(f.t, dt), 0, f))
+            elif isinstance(f, Gust):
+                actions.append((_first_step(f.t0, dt), 1, f))
+                actions.append((_first_step(f.t1, dt), 2, f))
+        actions.sort(key=lambda a: (a[0], a[1]))
+        self._actions = [a for a in actions if a[0] < n]
+        self._i = 0
+        self._plant, self._log, self._n, self._size = plant, log, n, size
+        self._gusts: list[Gust] = []
+        self.base = 0  # step of ring row 0
+        self._wrap = size  # next step that starts a new ring block (>= n: never)
+        self.failed: frozenset[int] | None = None
+        self.stats = _Stats()
+        noise = faults.noise
+        if noise is not None:
+            log.events.append((0.0, "WARN", f"fault: {noise.describe()}"))
+
+    def next_step(self) -> int:
+        k = self._actions[self._i][0] if self._i < len(self._actions) else self._n
+        return min(k, self._wrap)
+
+    def fire(self, k: int, t: float) -> int:
+        """Do what happens at step k (state time t); returns the next such step."""
+        if k == self._wrap:
+            self.stats.fold(self._log, self._size)
+            self.base, self._wrap = k, k + self._size
+        plant, events = self._plant, self._log.events
+        while self._i < len(self._actions) and self._actions[self._i][0] == k:
+            _, what, f = self._actions[self._i]
+            self._i += 1
+            if isinstance(f, RotorFailure):
+                plant.fail_rotor(f.rotor - 1)
+                self.failed = frozenset(plant.failed_rotors)
+                healthy = [i + 1 for i in range(plant.geometry.n_rotors) if i not in self.failed]
+                events.append((t, "WARN", f"fault: {f.describe()}; the allocator re-allocates "
+                               f"over rotors {', '.join(map(str, healthy))}"))
+            elif isinstance(f, StuckJoint):
+                angle = plant.stick_joint(f.joint)
+                events.append((t, "WARN", f"fault: {f.describe()} at {angle:+.4f} rad "
+                               "(the allocator is not told)"))
+            elif what == 1:
+                self._gusts.append(f)
+                plant.set_external_force(np.sum([g.force for g in self._gusts], axis=0))
+                events.append((t, "WARN", f"fault: {f.describe()}"))
+            else:
+                self._gusts.remove(f)
+                plant.set_external_force(np.sum([g.force for g in self._gusts], axis=0)
+                                         if self._gusts else (0.0, 0.0, 0.0))
+                events.append((t, "INFO", f"gust ({', '.join(f'{v:g}' for v in f.force)}) N "
+                               "ended"))
+        return self.next_step()
+
+
+#: Row fields that are finite in every row of a healthy flight (reported otherwise).
+_FINITE_FIELDS = ("eta", "eta_d", "eta_dot", "xi", "xi_d", "xi_dot", "alpha1", "alpha1_dot",
+                  "alpha2_dot", "force", "torque", "f13_hat", "f2_hat", "w_c_norm", "w_b_norm",
+                  "quat", "servo", "push", "thrust", "rotor_speed")
+_EXC_FIELDS = ("exc_t", "p1_lambda_min", "p1_rank", "p2_lambda_min", "p2_rank")
+
+
+def _report_non_finite(log: FlightLog) -> None:
+    """An ERROR event naming every logged field that holds NaN or inf, and when it first
+    does: nothing non-finite is in a log without being reported."""
+    bad, first = [], math.inf
+    for name in _FINITE_FIELDS:
+        value = getattr(log, name)
+        if value is None or not value.size:
+            continue
+        finite = np.isfinite(value)
+        row_ok = finite if finite.ndim == 1 else finite.all(axis=1)
+        if not row_ok.all():
+            bad.append(name)
+            first = min(first, float(log.t[np.argmin(row_ok)]))
+    if bad:
+        log.events.append((first, "ERROR", (
+            f"the log holds non-finite values from t = {first:.3f} s in {', '.join(bad)}: "
+            "kept as recorded (the step that diverged)")))
+
+
+def _finish_rows(log: FlightLog, k: int, j: int, base: int, size: int, dt: float) -> None:
+    """Turn the buffers into the rows flown, in time order: the first j + 1 rows when the
+    buffer never wrapped, else the ring unrolled so that it ends at step k."""
+    rows = j + 1
+    names = [name for name, value in vars(log).items()
+             if isinstance(value, np.ndarray) and name not in _EXC_FIELDS and name != "t"
+             and value.shape[:1] == (size,)]
+    if base == 0:
+        if rows < size:
+            for name in names:
+                setattr(log, name, getattr(log, name)[:rows])
+            je = (rows - 1) // EXCITATION_EVERY + 1
+            for name in _EXC_FIELDS:
+                setattr(log, name, getattr(log, name)[:je])
+            log.t = log.t[:rows]
+        return
+    order = np.r_[rows:size, 0:rows]
+    for name in names:
+        setattr(log, name, getattr(log, name)[order])
+    log.t = (k + 1 - size + np.arange(size)) * dt
+    exc_t = log.exc_t
+    keep = np.flatnonzero(np.isfinite(exc_t) & (exc_t >= log.t[0] - 0.5 * dt))
+    keep = keep[np.argsort(exc_t[keep], kind="stable")]
+    for name in _EXC_FIELDS:
+        setattr(log, name, getattr(log, name)[keep])
 
 
 def _check(state, out, k: int) -> tuple[str, str]:
@@ -261,13 +559,3 @@ def _check(state, out, k: int) -> tuple[str, str]:
     if err > RUNAWAY_ERROR:
         return "diverged", f"tracking error {err:.3g} beyond {RUNAWAY_ERROR} at t = {state.t:.3f} s"
     return "completed", ""
-
-
-def _truncate_log(log: FlightLog, n: int) -> None:
-    for name, value in vars(log).items():
-        if isinstance(value, np.ndarray) and value.shape[0] == log.t.shape[0] and name != "t":
-            setattr(log, name, value[:n])
-    j = (n - 1) // EXCITATION_EVERY + 1
-    for name in ("exc_t", "p1_lambda_min", "p1_rank", "p2_lambda_min", "p2_rank"):
-        setattr(log, name, getattr(log, name)[:j])
-    log.t = log.t[:n]

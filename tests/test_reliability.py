@@ -1,0 +1,540 @@
+"""Reliability (issue 6): bad input is refused before any work with one line and exit code 2;
+failed runs keep existing outputs and say why; divergence stops the run with what was logged;
+faults are injected, seeded and logged; long flights keep a bounded log."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiltquad import cli
+from tiltquad.allocation import Allocator
+from tiltquad.control import make_controller
+from tiltquad.faults import (
+    FaultSchedule, Gust, RotorFailure, SensorNoise, StuckJoint, parse_gust, parse_rotor_failure,
+    parse_sensor_noise, parse_stuck_joint,
+)
+from tiltquad.model import load_model, vehicle_params
+from tiltquad.mujoco_plant import MujocoPlant, NonFiniteCommandError
+from tiltquad.plants import PaperPlant
+from tiltquad.rerun_log import read_series
+from tiltquad.sim import RUNAWAY_ERROR, simulate
+from tiltquad.trajectories import Constant, Reference
+
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+@pytest.fixture(scope="module")
+def params():
+    return vehicle_params(load_model())
+
+
+def run_cli(argv, capsys):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def rrd_verify(path: Path) -> None:
+    result = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+
+
+# --------------------------------------------------------------------------------------------
+# Acceptance 1: one test per validation rule; one line, exit code 2, nothing flown
+
+
+@pytest.fixture
+def no_flight(monkeypatch):
+    """Fail the test if a flight starts: validation comes before any work."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("a flight started before the arguments were validated")
+
+    monkeypatch.setattr(cli, "simulate", refuse)
+
+
+def _unwritable_folder(tmp_path: Path) -> Path:
+    if os.geteuid() != 0:
+        folder = tmp_path / "ro"
+        folder.mkdir()
+        folder.chmod(0o555)
+        return folder
+    return Path("/sys")  # root writes anywhere but here
+
+
+BROKEN_XML = "<mujoco><worldbody><body name='x'"
+NOT_TILTQUAD = "<mujoco><worldbody><body name='x'><freejoint/><geom size='.1'/></body>" \
+               "</worldbody></mujoco>"
+
+RULES = [
+    # (id, argv, what the one-line message must say)
+    ("gain-positive", ["fly", "--gain", "rot.k1=0.6,0,0.6"],
+     "--gain: RotationalGains.k1 must be 3 positive finite numbers"),
+    ("gain-positive-scalar", ["fly", "--gain", "tra.gamma=-0.1"],
+     "--gain: TranslationalGains.gamma must be positive and finite, got -0.1"),
+    ("beta-in-0-1", ["fly", "--gain", "tra.beta=1"],
+     "--gain: TranslationalGains.beta must be in (0, 1), got 1.0"),
+    ("beta-nan", ["compare", "--gain", "rot.beta=nan"],
+     "--gain: RotationalGains.beta must be in (0, 1), got nan"),
+    ("nodes-at-least-2", ["fly", "--gain", "rot.nodes=1"],
+     "--gain: RotationalGains.nodes must be an integer >= 2, got 1"),
+    ("nodes-integer", ["fly", "--gain", "tra.nodes=2.5"],
+     "TranslationalGains.nodes must be an integer >= 2, got 2.5"),
+    ("gain-unknown", ["fly", "--gain", "rot.k7=1"],
+     "NAME one of k1..k6, beta, c, gamma, ell, delta, nodes, got 'rot.k7=1'"),
+    ("duration-positive", ["fly", "--duration", "0"], "--duration must be > 0 s, got 0"),
+    ("duration-number", ["compare", "--duration", "inf"], "--duration must be > 0 s, got inf"),
+    ("log-window-positive", ["fly", "--log-window", "-2"], "--log-window must be > 0 s"),
+    ("dt-positive", ["fly", "--dt", "0"], "--dt must be > 0 s, got 0"),
+    ("dt-multiple", ["fly", "--dt", "0.0015"],
+     "--dt 0.0015 s must be a positive integer multiple of the model's physics step 0.001 s"),
+    ("dt-below-step", ["fly", "--dt", "0.0005"],
+     "--dt 0.0005 s must be a positive integer multiple of the model's physics step 0.001 s"),
+    ("unknown-controller", ["fly", "--controller", "pid"],
+     "argument --controller: invalid choice: 'pid' (choose from 'aftnc', 'anc')"),
+    ("unknown-plant", ["compare", "--plant", "gazebo"],
+     "argument --plant: invalid choice: 'gazebo' (choose from 'mujoco', 'paper')"),
+    ("mjcf-missing", ["fly", "--model", "/no/such/model.xml"],
+     "--model: no MJCF model file at /no/such/model.xml"),
+    ("mjcf-broken", ["fly", "--model", "{tmp}/broken.xml"],
+     "--model: cannot compile MuJoCo model {tmp}/broken.xml"),
+    ("mjcf-not-tiltquad", ["fly", "--plant", "paper", "--model", "{tmp}/other.xml"],
+     "--model: {tmp}/other.xml has no body named 'tiltquad'"),
+    ("output-folder-missing", ["fly", "--rrd", "{tmp}/no/such/f.rrd"],
+     "--rrd '{tmp}/no/such/f.rrd': folder '{tmp}/no/such' does not exist"),
+    ("output-folder-unwritable", ["fly", "--metrics", "{ro}/m.json"],
+     "--metrics '{ro}/m.json': folder '{ro}' is not writable"),
+    ("output-is-folder", ["fly", "--metrics", "{tmp}"], "--metrics '{tmp}' is a folder"),
+    ("output-folder-is-file", ["compare", "--out", "{tmp}/broken.xml/out"],
+     "--out '{tmp}/broken.xml/out': '{tmp}/broken.xml' is not a folder"),
+    ("outputs-same-file", ["fly", "--rrd", "{tmp}/x", "--metrics", "{tmp}/x"],
+     "--metrics and --rrd name the same file"),
+    ("fail-rotor-syntax", ["fly", "--fail-rotor", "2at10"],
+     "argument --fail-rotor: expected I@T (rotor 1..4 @ time in s), e.g. 2@10, got '2at10'"),
+    ("fail-rotor-range", ["fly", "--fail-rotor", "5@1"],
+     "--fail-rotor: rotor failure: rotor 5 out of range 1..4"),
+    ("fail-rotor-after-end", ["fly", "--duration", "2", "--fail-rotor", "1@3"],
+     "--fail-rotor: rotor 1 failed (no thrust) at t = 3 s: after the end of the 2 s flight"),
+    ("fail-rotor-paper-plant", ["fly", "--plant", "paper", "--fail-rotor", "1@1"],
+     "--fail-rotor: rotor 1 failed (no thrust): needs the MuJoCo plant"),
+    ("stuck-servo-name", ["fly", "--stuck-servo", "elbow2@1"],
+     "argument --stuck-servo: joint must be servoN or pushN (N = 1..4), got 'elbow2'"),
+    ("stuck-servo-range", ["fly", "--stuck-servo", "push5@1"],
+     "--stuck-servo: stuck joint push5: rotor 5 out of range 1..4"),
+    ("noise-negative", ["fly", "--sensor-noise", "-0.1,0"],
+     "argument --sensor-noise: SIGMA_ANG must be >= 0, got -0.1"),
+    ("noise-count", ["fly", "--sensor-noise", "0.1"],
+     "expected SIGMA_ANG,SIGMA_POS[,SIGMA_ANG_RATE,SIGMA_VEL]"),
+    ("gust-syntax", ["fly", "--gust", "-3,0@1-2"],
+     "argument --gust: expected FX,FY,FZ@T0-T1 (world-frame N @ s-s)"),
+    ("gust-interval", ["fly", "--gust", "1,0,0@2-1"],
+     "argument --gust: Gust.t1 must be after Gust.t0, got t0 = 2 s, t1 = 1 s"),
+    ("gust-finite", ["fly", "--gust", "nan,0,0@1-2"], "gust force: 'nan' is not finite"),
+]
+
+
+@pytest.mark.parametrize("argv, message", [r[1:] for r in RULES], ids=[r[0] for r in RULES])
+def test_bad_input_is_one_line_exit_2_before_any_work(argv, message, tmp_path, capsys,
+                                                      no_flight):
+    (tmp_path / "broken.xml").write_text(BROKEN_XML)
+    (tmp_path / "other.xml").write_text(NOT_TILTQUAD)
+    ro = _unwritable_folder(tmp_path)
+    fill = lambda s: s.format(tmp=tmp_path, ro=ro)  # noqa: E731
+    code, out, err = run_cli([fill(a) for a in argv], capsys)
+    assert code == 2
+    assert err.startswith("tiltquad: error: ") and err.count("\n") == 1, err
+    assert fill(message) in err
+    assert "Traceback" not in err and out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["broken.xml", "other.xml"] + (["ro"] if ro.parent == tmp_path else []))
+
+
+def test_valid_overrides_reach_the_controller(monkeypatch, capsys):
+    seen = {}
+
+    def spy(plant, controller, duration, **kwargs):
+        seen.update(controller=controller, dt=plant.dt, faults=kwargs["faults"])
+        raise KeyboardInterrupt  # stop here: only the setup is under test
+
+    monkeypatch.setattr(cli, "simulate", spy)
+    code, _, err = run_cli(["fly", "--plant", "paper", "--dt", "0.002", "--gain",
+                            "rot.k1=0.5", "--gain", "tra.beta=0.97", "--gain", "rot.nodes=64",
+                            "--sensor-noise", "0.01,0.02"], capsys)
+    assert code == 130 and "interrupted" in err
+    rot = seen["controller"].rotational.gains
+    assert rot.k1 == (0.5, 0.5, 0.5) and rot.nodes == 64 and rot.k2 == (1.6, 1.6, 1.6)
+    assert seen["controller"].translational.gains.beta == 0.97
+    assert seen["dt"] == 0.002 and seen["controller"].dt == 0.002
+    assert seen["faults"].noise == SensorNoise(eta=0.01, xi=0.02)
+
+
+# --------------------------------------------------------------------------------------------
+# Acceptance 2: a failing run keeps existing outputs intact and says so
+
+
+def _existing_outputs(tmp_path: Path) -> tuple[Path, Path, bytes, bytes]:
+    rrd, metrics = tmp_path / "flight.rrd", tmp_path / "m.json"
+    rrd.write_bytes(b"an earlier flight log\x00\x01")
+    metrics.write_text('{"status": "completed", "earlier": true}\n')
+    return rrd, metrics, rrd.read_bytes(), metrics.read_bytes()
+
+
+def test_diverged_flight_keeps_existing_outputs_and_writes_its_log_beside(tmp_path, capsys):
+    rrd, metrics, rrd_before, metrics_before = _existing_outputs(tmp_path)
+    # A 1e30 N gust at t = 0.1 s: MuJoCo's accelerations blow up (BADQACC).
+    code, out, err = run_cli(["fly", "--duration", "0.3", "--gust", "0,0,1e30@0.1-0.2",
+                              "--rrd", str(rrd), "--metrics", str(metrics)], capsys)
+    assert code == 1
+    assert "tiltquad: flight diverged at t = 0.100 s: MuJoCo physics became invalid" in err
+    assert rrd.read_bytes() == rrd_before and metrics.read_bytes() == metrics_before
+    kept_rrd, kept_metrics = tmp_path / "flight.diverged.rrd", tmp_path / "m.diverged.json"
+    assert f"flight log written to {kept_rrd} ({rrd} kept as it was)" in out
+    m = json.loads(kept_metrics.read_text())
+    assert m["status"] == "diverged" and m["duration_s"] == pytest.approx(0.1)
+    assert "BADQACC" in m["message"] and m["events"][-1][1] == "ERROR"
+    rrd_verify(kept_rrd)
+    times, _ = read_series(kept_rrd, "/plots/attitude/phi")
+    assert times.size == 101  # every row flown, t = 0 .. 0.1 s
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["flight.rrd", "m.json", "flight.diverged.rrd", "m.diverged.json"])
+
+
+def test_diverged_flight_writes_to_a_new_path(tmp_path, capsys):
+    rrd = tmp_path / "new.rrd"
+    code, _, _ = run_cli(["fly", "--duration", "0.3", "--gust", "0,0,1e30@0.1-0.2", "--rrd",
+                          str(rrd)], capsys)
+    assert code == 1 and rrd.exists()
+    rrd_verify(rrd)
+
+
+def test_unexpected_error_mid_flight_exit_3_nothing_replaced(tmp_path, capsys, monkeypatch):
+    rrd, metrics, rrd_before, metrics_before = _existing_outputs(tmp_path)
+    step = PaperPlant.step
+
+    def failing(self, command):
+        if self.t >= 0.05:
+            raise OSError("sensor bus lost")
+        return step(self, command)
+
+    monkeypatch.setattr(PaperPlant, "step", failing)
+    code, _, err = run_cli(["fly", "--plant", "paper", "--duration", "0.2", "--rrd", str(rrd),
+                            "--metrics", str(metrics)], capsys)
+    assert code == 3
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "the run failed: OSError: sensor bus lost" in err
+    assert rrd.read_bytes() == rrd_before and metrics.read_bytes() == metrics_before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.rrd", "m.json"]
+
+
+def test_sigterm_exit_143_leaves_outputs(tmp_path):
+    rrd, metrics, rrd_before, _ = _existing_outputs(tmp_path)
+    code = (
+        "import sys\n"
+        "import tiltquad.cli as cli\n"
+        "simulate = cli.simulate\n"
+        "def flying(*args, **kwargs):\n"
+        "    print('flying', file=sys.stderr, flush=True)\n"
+        "    return simulate(*args, **kwargs)\n"
+        "cli.simulate = flying\n"
+        "sys.exit(cli.main(['fly', '--plant', 'paper', '--duration', '60', '--rrd', "
+        f"{str(rrd)!r}]))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
+    assert proc.stderr.readline().strip() == "flying"  # the flight has started
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and "terminated" in err
+    assert rrd.read_bytes() == rrd_before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.rrd", "m.json"]
+
+
+# --------------------------------------------------------------------------------------------
+# Divergence: status, time, cause; the rows flown are kept; NaN never unreported
+
+
+class _NanAfter(PaperPlant):
+    """A paper plant whose state turns NaN at t = 0.1 s (a stand-in for a numerical
+    blow-up)."""
+
+    def step(self, command):
+        state = super().step(command)
+        if self.t >= 0.1 - 1e-12:
+            self.x[:] = np.nan
+            return self.state
+        return state
+
+
+def test_nan_state_stops_the_run_and_the_log_keeps_the_rows_flown(params, tmp_path):
+    from tiltquad.rerun_log import write_rrd
+
+    log = simulate(_NanAfter(params), make_controller("anc", params), 1.0)
+    assert log.status == "diverged"
+    assert log.message == "non-finite state or command at t = 0.100 s"
+    assert log.t.size == 101 and log.duration_s == pytest.approx(0.1)
+    assert np.isfinite(log.eta[:-1]).all() and np.isnan(log.eta[-1]).all()
+    level_text = [(lv, text) for _, lv, text in log.events]
+    nan_event = next(text for lv, text in level_text if "non-finite" in text and lv == "ERROR"
+                     and text.startswith("the log holds"))
+    assert "from t = 0.100 s in eta," in nan_event and "xi_dot" in nan_event
+    assert log.events[-1] == (pytest.approx(0.1), "ERROR",
+                              "exit: diverged (non-finite state or command at t = 0.100 s)")
+    path = tmp_path / "nan.rrd"
+    write_rrd(log, path)
+    rrd_verify(path)
+
+
+def test_runaway_error_stops_the_run(params):
+    plant = PaperPlant(params, xi0=np.array([2 * RUNAWAY_ERROR, 0.0, 0.0]))
+    log = simulate(plant, make_controller("anc", params), 1.0)
+    assert log.status == "diverged" and log.t.size == 1
+    assert log.message.startswith("tracking error 199 beyond 100.0 at t = 0.000 s")
+
+
+def test_no_nan_reaches_data_ctrl():
+    plant = MujocoPlant()
+    ctrl_before = plant.data.ctrl.copy()
+    command = plant.hover_command()
+    for name in ("servo", "push", "rotor_speed"):
+        bad = dataclasses.replace(command)
+        value = np.array(getattr(command, name))
+        value[1] = np.nan
+        object.__setattr__(bad, name, value)  # bypass ActuatorCommand's own check
+        with pytest.raises(NonFiniteCommandError, match="non-finite .* refused") as info:
+            plant.step(bad)
+        assert isinstance(info.value, ValueError)
+        assert f"non-finite {name} command" in str(info.value)
+        np.testing.assert_array_equal(plant.data.ctrl, ctrl_before)
+
+
+def test_non_finite_allocation_is_reported_not_flown(monkeypatch):
+    plant = MujocoPlant()
+    allocator = Allocator(plant.model)
+    allocate = allocator.allocate
+
+    def bad(wrench, previous=None, failed=None):
+        answer = allocate(wrench, previous, failed)
+        if plant.t >= 0.05:
+            return dataclasses.replace(answer, servo=np.full(4, np.nan))
+        return answer
+
+    monkeypatch.setattr(allocator, "allocate", bad)
+    writes = []
+    set_actuators = plant._set_actuators
+    monkeypatch.setattr(plant, "_set_actuators",
+                        lambda c: (writes.append(np.array(c.servo)), set_actuators(c)))
+    log = simulate(plant, make_controller("anc", plant.params), 0.2, allocator=allocator,
+                   plant_name="mujoco")
+    assert log.status == "diverged" and log.duration_s == pytest.approx(0.05)
+    assert "ActuatorCommand.servo must be finite" in log.message
+    assert all(np.isfinite(w).all() for w in writes) and np.isfinite(plant.data.ctrl).all()
+
+
+# --------------------------------------------------------------------------------------------
+# Fault injection
+
+
+class _Recording(Allocator):
+    def allocate(self, wrench, previous=None, failed=None):
+        self.calls.append((self.t(), failed))
+        return super().allocate(wrench, previous, failed)
+
+
+def _mujoco_flight(faults, duration=0.4, controller="anc", seed=0):
+    plant = MujocoPlant()
+    allocator = _Recording(plant.model)
+    allocator.calls, allocator.t = [], lambda: plant.t
+    log = simulate(plant, make_controller(controller, plant.params, seed=seed), duration,
+                   allocator=allocator, plant_name="mujoco", faults=faults, seed=seed)
+    return log, plant, allocator
+
+
+def test_rotor_failure_no_thrust_and_the_allocator_is_told():
+    log, plant, allocator = _mujoco_flight(FaultSchedule.of(RotorFailure(2, 0.1)))
+    assert log.status == "completed"
+    after = log.t >= 0.1 - 1e-9
+    assert np.all(log.thrust[after, 1] == 0.0) and np.all(log.thrust[~after, 1] > 0)
+    assert np.all(log.rotor_speed[after, 1] == 0.0)
+    told = [failed for t, failed in allocator.calls]
+    assert all(f is None for t, f in allocator.calls if t < 0.1 - 1e-9)
+    assert all(f == frozenset({1}) for t, f in allocator.calls if t >= 0.1 - 1e-9)
+    assert len(told) == log.t.size
+    assert (pytest.approx(0.1), "WARN", "fault: rotor 2 failed (no thrust); the allocator "
+            "re-allocates over rotors 1, 3, 4") in log.events
+    assert plant.failed_rotors == (1,) and plant.thrust_command[1] == 0.0
+    plant.reset()
+    assert plant.failed_rotors == () and plant.thrust_command[1] > 0
+
+
+def test_stuck_servo_holds_its_angle():
+    log, plant, _ = _mujoco_flight(FaultSchedule.of(StuckJoint("push3", 0.1)), duration=0.4)
+    angle = plant.stuck_joints["push3"]
+    k = int(round(0.1 / log.dt))
+    assert angle == pytest.approx(log.push[k, 2], abs=1e-12)
+    assert plant.data.ctrl[plant.geometry.push_actuator_id[2]] == angle
+    # The joint stays at its held angle (position servo against the gimbal loads), while the
+    # other hinges keep moving.
+    assert np.abs(log.push[k:, 2] - angle).max() < 0.05
+    assert np.ptp(log.push[k:, 0]) > 0.1
+    assert any(text.startswith("fault: joint push3 stuck at") for _, _, text in log.events)
+
+
+def test_gust_is_added_to_xfrc_applied_over_its_interval(monkeypatch):
+    from tiltquad.uncertainty import Uncertainty
+
+    plant = MujocoPlant(uncertainty=Uncertainty.none())
+    plant.set_external_force((1.0, -2.0, 3.0))
+    plant.update_applied_forces()
+    np.testing.assert_allclose(plant.data.xfrc_applied[plant.core_id], [1, -2, 3, 0, 0, 0])
+    with pytest.raises(ValueError, match="finite"):
+        plant.set_external_force((np.inf, 0, 0))
+    plant.reset()
+    assert plant.external_force == (0.0, 0.0, 0.0)
+
+    calls = []
+    real = MujocoPlant.set_external_force
+    monkeypatch.setattr(MujocoPlant, "set_external_force",
+                        lambda self, f: (calls.append((self.t, tuple(f))), real(self, f)))
+    faults = FaultSchedule.of(Gust((2, 0, 0), 0.1, 0.3), Gust((0, 1, 0), 0.2, 0.25))
+    log, _, _ = _mujoco_flight(faults, duration=0.4)
+    assert [(round(t, 6), f) for t, f in calls] == [
+        (0.1, (2.0, 0.0, 0.0)), (0.2, (2.0, 1.0, 0.0)), (0.25, (2.0, 0.0, 0.0)),
+        (0.3, (0.0, 0.0, 0.0))]
+    texts = [text for _, _, text in log.events]
+    assert "fault: gust (2, 0, 0) N world frame until t = 0.3 s" in texts
+    assert "gust (2, 0, 0) N ended" in texts
+
+
+class _Seeing:
+    """A controller wrapper that records the states it is given."""
+
+    def __init__(self, inner):
+        self.inner, self.seen = inner, []
+        self.name, self.dt = inner.name, inner.dt
+        self.rotational, self.translational = inner.rotational, inner.translational
+
+    def reset(self):
+        self.inner.reset()
+
+    def update(self, state, reference):
+        self.seen.append(state)
+        return self.inner.update(state, reference)
+
+    def applied(self, *args, **kwargs):
+        return self.inner.applied(*args, **kwargs)
+
+
+def test_sensor_noise_is_seeded_gaussian_and_only_the_controller_sees_it(params):
+    noise = SensorNoise(eta=0.01, xi=0.02, eta_dot=0.03, xi_dot=0.04)
+    hover = Reference(Constant(), Constant())
+
+    def run(seed, faults=FaultSchedule.of(noise)):
+        ctrl = _Seeing(make_controller("anc", params))
+        log = simulate(PaperPlant(params), ctrl, 0.5, reference=hover, seed=seed, faults=faults)
+        return log, ctrl.seen
+
+    a, seen_a = run(1)
+    b, seen_b = run(1)
+    c, _ = run(2)
+    np.testing.assert_array_equal(a.eta, b.eta)
+    assert not np.array_equal(a.eta, c.eta)
+    for name, truth, sigma in (("xi", a.xi, 0.02), ("xi_dot", a.xi_dot, 0.04),
+                               ("eta", a.eta, 0.01), ("eta_dot", a.eta_dot, 0.03)):
+        d = np.array([getattr(s, name) for s in seen_a]) - truth  # log: the true state
+        assert abs(d.mean()) < 0.2 * sigma and d.std() == pytest.approx(sigma, rel=0.1), name
+    np.testing.assert_allclose(a.eta_d, 0.0, atol=1e-12)  # the reference, not the noise
+    assert a.events[0] == (0.0, "WARN", "fault: sensor noise sigma eta 0.01 rad, eta_dot 0.03 "
+                           "rad/s, xi 0.02 m, xi_dot 0.04 m/s")
+    # An explicit seed overrides the run's.
+    d, _ = run(2, FaultSchedule.of(dataclasses.replace(noise, seed=1)))
+    np.testing.assert_array_equal(a.eta, d.eta)
+
+
+def test_fault_cli_end_to_end(tmp_path, capsys):
+    path = tmp_path / "m.json"
+    code, out, _ = run_cli(["fly", "--controller", "anc", "--duration", "0.3", "--seed", "3",
+                            "--fail-rotor", "4@0.1", "--stuck-servo", "servo2@0.05",
+                            "--sensor-noise", "0.001,0.001", "--gust", "-1,0,0@0.1-0.2",
+                            "--metrics", str(path)], capsys)
+    assert code == 0
+    events = json.loads(path.read_text())["events"]
+    texts = [e[2] for e in events]
+    for expected in ("fault: sensor noise", "fault: joint servo2 stuck", "fault: rotor 4 failed",
+                     "fault: gust (-1, 0, 0) N", "exit: completed"):
+        assert any(t.startswith(expected) for t in texts), expected
+        assert expected in out
+
+
+def test_fault_api_validation(params):
+    for make, message in (
+        (lambda: RotorFailure(0, 1.0), "RotorFailure.rotor must be an integer >= 1"),
+        (lambda: RotorFailure(1, -1.0), "RotorFailure.t must be a finite time >= 0 s"),
+        (lambda: StuckJoint("servo", 1.0), "StuckJoint.joint must be servoN or pushN"),
+        (lambda: SensorNoise(eta=math.nan), "SensorNoise.eta must be a finite standard"),
+        (lambda: Gust((1, 2), 0, 1), "Gust.force must be 3 finite numbers"),
+        (lambda: FaultSchedule.of(SensorNoise(), SensorNoise()), "at most one SensorNoise"),
+        (lambda: FaultSchedule(("rotor 1",)), "FaultSchedule.faults[0] is not a fault"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            make()
+    with pytest.raises(ValueError, match="needs the MuJoCo plant"):
+        simulate(PaperPlant(params), make_controller("anc", params), 0.1,
+                 faults=FaultSchedule.of(RotorFailure(1, 0.0)))
+    assert parse_rotor_failure("2@10") == RotorFailure(2, 10.0)
+    assert parse_stuck_joint("push3@5") == StuckJoint("push3", 5.0)
+    assert parse_sensor_noise("0.1,0.2") == SensorNoise(0.1, 0.2, 0.1, 0.2)
+    assert parse_gust("-3,0,1.5@4-6") == Gust((-3.0, 0.0, 1.5), 4.0, 6.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Bounded logging (log_window)
+
+
+@pytest.mark.parametrize("name", ["anc", "aftnc"])
+def test_log_window_keeps_the_last_rows_and_whole_flight_stats(params, name):
+    full = simulate(PaperPlant(params), make_controller(name, params), 0.8)
+    ring = simulate(PaperPlant(params), make_controller(name, params), 0.8, log_window=0.25)
+    assert ring.t.size == 250 and full.t.size == 801
+    np.testing.assert_allclose(ring.t, full.t[-250:], rtol=0, atol=1e-12)
+    for field in ("eta", "eta_d", "xi", "force", "torque", "f13_hat", "f13_true", "f2_true",
+                  "w_c_norm", "l1_norm"):
+        np.testing.assert_array_equal(getattr(ring, field), getattr(full, field)[-250:], field)
+    keep = full.exc_t >= ring.t[0] - 1e-9
+    np.testing.assert_array_equal(ring.exc_t, full.exc_t[keep] if name == "aftnc" else [])
+    np.testing.assert_array_equal(ring.p1_rank, full.p1_rank[keep] if name == "aftnc" else [])
+    assert ring.stats["rows_flown"] == 801 and ring.stats["rows_kept"] == 250
+    rms = np.sqrt(np.mean((full.eta - full.eta_d) ** 2, axis=0))
+    np.testing.assert_allclose(ring.stats["rms_eta_err"], rms, rtol=1e-12)
+    np.testing.assert_allclose(full.stats["rms_eta_err"], rms, rtol=1e-12)
+    assert ring.stats["max_abs_xi_err"] == full.stats["max_abs_xi_err"]
+    assert ring.tracking_rms(0.0, 0.8) is None and ring.tracking_rms(0.6, 0.8) is not None
+
+
+def test_log_window_of_a_diverged_flight(params):
+    log = simulate(_NanAfter(params), make_controller("anc", params), 1.0, log_window=0.03)
+    assert log.status == "diverged" and log.t.size == 30
+    assert log.t[-1] == pytest.approx(0.1) and np.all(np.diff(log.t) > 0)
+    assert np.isnan(log.eta[-1]).all() and np.isfinite(log.eta[:-1]).all()
+    assert log.stats["rows_flown"] == 101
+
+
+def test_log_window_mujoco_allocation_fields():
+    plant = MujocoPlant()
+    alloc = Allocator(plant.model)
+    log = simulate(plant, make_controller("anc", plant.params), 0.3, allocator=alloc,
+                   plant_name="mujoco", log_window=0.1)
+    assert log.t.size == 100 and log.alloc_margin.shape == (100,)
+    assert np.isfinite(log.alloc_margin).all() and log.wrench_achieved.shape == (100, 6)
+    assert log.stats["saturated_steps"] >= int((~log.alloc_feasible).sum())
