@@ -509,7 +509,7 @@ def cmd_allocate(args: argparse.Namespace) -> int:
                   f"{answer.rotor_speed[i]:7.1f} rad/s  servo {answer.servo[i]:+.4f} rad  "
                   f"push {answer.push[i]:+.4f} rad")
         if answer.active:
-            print("active limits: " + ", ".join(answer.active))
+            print("active limits (rotor index i = rotor i + 1): " + ", ".join(answer.active))
     return 0
 
 
@@ -525,7 +525,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .plots import paper_figures
+    from .plots import flight_figure, paper_figures
 
     out: Path = args.out
     check_folder(out, "--out")
@@ -539,7 +539,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     _report_stop(log)
     write_json(out / "metrics.json", m)
     _write_rrd(log, setup.plant, out / "flight.rrd")
-    figures = paper_figures([log], out)
+    figures = paper_figures([log], out) + [flight_figure(log, out / "flight.png")]
     print(f"\nstatus: {log.status} {log.message}")
     print(f"wrote {out / 'metrics.json'}, {out / 'flight.rrd'} and {len(figures)} figures in "
           f"{out}/")
