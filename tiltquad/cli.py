@@ -509,7 +509,7 @@ def cmd_allocate(args: argparse.Namespace) -> int:
                   f"{answer.rotor_speed[i]:7.1f} rad/s  servo {answer.servo[i]:+.4f} rad  "
                   f"push {answer.push[i]:+.4f} rad")
         if answer.active:
-            print("active limits (rotor index i = rotor i + 1): " + ", ".join(answer.active))
+            print("active limits ([i] is rotor i + 1): " + ", ".join(answer.active))
     return 0
 
 
