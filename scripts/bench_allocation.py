@@ -14,8 +14,13 @@ attainable, in random order. A first pass sorts them by the layer that answers t
                  limit), "torque_first" (unattainable force, attainable torque), "weighted"
                  (unattainable torque).
 Also the paper's 6-DOF reference at 1 kHz (consecutive demands, each call given the previous
-answer, as in flight; the QP warm-starts from its last active set), and the same reference run
-twice as fast, which saturates the vehicle about half of the time.
+answer, as in flight; the QP warm-starts from its last active set, and the QPs carry the
+continuity term), and the same reference run twice as fast, which saturates the vehicle about
+half of the time: with the default allocator, and with rate limits (servo_rate = 10 rad/s,
+thrust_rate = T_max / 30 ms), whose layer 3 answers the calls whose layer-2 answer moves too far
+("rate").
+
+The targets (issue acceptance 4) are on the random set, called without a previous answer.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ from tiltquad.trajectories import Cosine, Reference
 
 TARGET_FAST_US = 30.0  # issue acceptance 4, median
 TARGET_QP_US = 150.0
+SERVO_RATE = 10.0  # rad/s
+THRUST_RATE = 20.0 / 0.03  # N/s: T_max over the rotor lag
 
 
 def _time_calls(
@@ -60,6 +67,7 @@ def run(calls: int = 20000, seed: int = 0) -> dict[str, dict[str, float]]:
     """Time the allocator; returns {case: {"calls", "median_us", "p99_us"}}."""
     model = load_model()
     allocator = Allocator(model)
+    rated = Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE)
     params = vehicle_params(model)
     rng = np.random.default_rng(seed)
     hover = np.concatenate([-params.mass * params.gravity, np.zeros(3)])
@@ -84,6 +92,8 @@ def run(calls: int = 20000, seed: int = 0) -> dict[str, dict[str, float]]:
             elapsed, stage = _time_calls(allocator, wrenches)
             paper_elapsed, _ = _time_calls(allocator, paper, chained=True)
             aggressive_elapsed, aggressive_stage = _time_calls(allocator, aggressive, chained=True)
+            _time_calls(rated, aggressive[:2000], chained=True)  # warm-up
+            rated_elapsed, rated_stage = _time_calls(rated, aggressive, chained=True)
         finally:
             gc.enable()
 
@@ -105,6 +115,10 @@ def run(calls: int = 20000, seed: int = 0) -> dict[str, dict[str, float]]:
         aggressive_elapsed[aggressive_stage == "pinv"]
     )
     results["2x paper reference: QP calls"] = summary(aggressive_elapsed[aggressive_stage == "qp"])
+    for name in ("pinv", "qp", "rate"):
+        results[f"2x paper, rate limits: {name} calls"] = summary(
+            rated_elapsed[rated_stage == name]
+        )
     return results
 
 

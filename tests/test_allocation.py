@@ -357,6 +357,29 @@ def test_any_finite_demand_gets_finite_commands_within_limits(
     assert answer.failed == failed
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(min_value=-200.0, max_value=200.0), min_size=6, max_size=6),
+    st.lists(
+        st.one_of(st.floats(min_value=-200.0, max_value=200.0),
+                  st.floats(min_value=-1e300, max_value=1e300)),
+        min_size=6, max_size=6,
+    ),
+    st.sampled_from([(), (1,), (0, 2)]),
+    st.booleans(),
+)
+def test_chained_demands_get_finite_commands_within_limits(
+    model: mujoco.MjModel, first: list[float], second: list[float], failed: tuple[int, ...],
+    rated: bool,
+) -> None:
+    """The same with the previous answer given (continuity term, and rate limits)."""
+    allocator = _rate_allocators(model, (SERVO_RATE, THRUST_RATE) if rated else (None, None))
+    previous = allocator.allocate(np.array(first), failed=set(failed))
+    answer = allocator.allocate(np.array(second), previous, failed=set(failed))
+    assert_within_limits(allocator, answer)
+    assert answer.failed == failed
+
+
 def test_torque_is_met_before_the_force(model: mujoco.MjModel, allocator: Allocator) -> None:
     """Attainable torque with an impossible force: zero torque residual, and the force error
     is the least possible given that torque (the conic oracle over the same polytopes)."""
@@ -634,3 +657,307 @@ def test_to_json(allocator: Allocator) -> None:
                         "push"}
     assert len(out["residual"]) == 6 and all(len(out[k]) == 4 for k in ("thrust", "servo"))
     assert json.loads(json.dumps(out)) == out
+
+
+# --------------------------------------------------------------------------------------------
+# Continuity along saturated flight and the rate-aware layer 3
+
+SERVO_RATE = 10.0  # rad/s, a hobby servo (docs/allocation.md)
+THRUST_RATE = 20.0 / 0.03  # N/s: T_max over the 30 ms rotor lag
+STEP_LIMIT = 0.2  # rad per 1 ms step without rate limits
+IDLE_FRACTION = 0.05  # of T_max: a rotor this close to zero thrust has no defined direction
+SETTLE_STEPS = 5  # steps after a change of QP step (lexicographic level) or stage
+
+
+class _Recorder:
+    """Wraps an allocator in a flight: records every demand and answer."""
+
+    def __init__(self, allocator: Allocator) -> None:
+        self.allocator = allocator
+        self.wrenches: list[np.ndarray] = []
+        self.answers: list[Allocation] = []
+
+    def allocate(self, wrench, previous=None, failed=None) -> Allocation:
+        answer = self.allocator.allocate(wrench, previous, failed)
+        self.wrenches.append(np.array(wrench, dtype=float))
+        self.answers.append(answer)
+        return answer
+
+
+def _fly(allocator: Allocator, duration: float) -> tuple[object, _Recorder]:
+    from tiltquad.control import make_controller
+    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.sim import simulate
+
+    plant = MujocoPlant()
+    recorder = _Recorder(allocator)
+    log = simulate(plant, make_controller("aftnc", plant.params), duration, allocator=recorder,
+                   plant_name="mujoco")
+    return log, recorder
+
+
+def _chain(allocator: Allocator, wrenches: np.ndarray) -> list[Allocation]:
+    previous, out = None, []
+    for wrench in wrenches:
+        previous = allocator.allocate(wrench, previous)
+        out.append(previous)
+    return out
+
+
+def _jumps(answers: list[Allocation], thrust_max: np.ndarray) -> tuple[int, list[tuple]]:
+    """Steps k -> k+1 where a rotor's servo or push angle moves more than STEP_LIMIT: all of
+    them, and those not at a genuine branch change. Branch changes: the rotor is nearly idle
+    at either end (thrust below IDLE_FRACTION T_max: its direction is undefined at zero
+    thrust, and it may resume in another), or the answer changed its QP step or stage within
+    the last SETTLE_STEPS steps (a different lexicographic level: torque out of reach ->
+    torque met -> demand met, e.g. when saturation ends)."""
+    servo = np.array([a.servo for a in answers])
+    push = np.array([a.push for a in answers])
+    thrust = np.array([a.thrust for a in answers])
+    level = [(a.stage, a.qp_step) for a in answers]
+    changed = [k for k in range(1, len(level)) if level[k] != level[k - 1]]
+    big = (np.abs(np.diff(servo, axis=0)) > STEP_LIMIT) | (np.abs(np.diff(push, axis=0))
+                                                            > STEP_LIMIT)
+    unjustified = []
+    for k, i in zip(*np.nonzero(big), strict=True):
+        idle = min(thrust[k, i], thrust[k + 1, i]) < IDLE_FRACTION * thrust_max[i]
+        settling = any(k + 1 - SETTLE_STEPS <= c <= k + 1 for c in changed)
+        if not (idle or settling):
+            unjustified.append((int(k), int(i), level[k], level[k + 1]))
+    return int(big.sum()), unjustified
+
+
+@pytest.fixture(scope="module")
+def saturated_flight(model: mujoco.MjModel) -> np.ndarray:
+    """The demands of the first 2.5 s of the paper's closed-loop MuJoCo flight, flown with the
+    allocator without its continuity term (the old behaviour, whose chattering angles make
+    the attitude loop oscillate): 2.5 s of mostly saturated, fast-varying demands."""
+    log, recorder = _fly(Allocator(model, continuity=0.0), 2.5)
+    assert log.status == "completed"
+    wrenches = np.array(recorder.wrenches)
+    saturated = np.mean([not a.feasible for a in recorder.answers])
+    assert saturated > 0.4, saturated
+    return wrenches
+
+
+def test_saturated_demands_give_continuous_angles(model: mujoco.MjModel,
+                                                  saturated_flight: np.ndarray) -> None:
+    """Along 2500 saturated demands (1 ms apart) no hinge angle moves more than 0.2 rad in
+    a step except at a genuine branch change; without the continuity term hundreds do.
+    Attitude torque is still met as before (torque residual within 0.01 N m of it); the
+    force error grows by at most 5 % (rms)."""
+    old = _chain(Allocator(model, continuity=0.0), saturated_flight)
+    new = _chain(Allocator(model), saturated_flight)
+    thrust_max = rotor_geometry(model).thrust_max
+    old_big, old_bad = _jumps(old, thrust_max)
+    new_big, new_bad = _jumps(new, thrust_max)
+    print(f"\nangle steps > {STEP_LIMIT} rad in {len(new)} steps: without continuity {old_big} "
+          f"({len(old_bad)} not at a branch change), with {new_big} ({len(new_bad)})")
+    assert len(old_bad) > 50  # the chattering this fixes
+    assert new_bad == []
+    assert new_big <= 30
+    for answer in new[::50]:
+        assert_within_limits(Allocator(model), answer)
+    r_old = np.array([a.residual for a in old])
+    r_new = np.array([a.residual for a in new])
+    # Torque: met exactly by every torque_first answer, traded as before by weighted ones.
+    assert np.sqrt(np.mean(r_new[:, 3:] ** 2)) <= np.sqrt(np.mean(r_old[:, 3:] ** 2)) + 1e-2
+    assert np.abs(r_new[:, 3:]).max() <= np.abs(r_old[:, 3:]).max() + 1e-2
+    assert np.sqrt(np.mean(r_new[:, :3] ** 2)) <= 1.05 * np.sqrt(np.mean(r_old[:, :3] ** 2))
+    assert [a.feasible for a in new] == [a.feasible for a in old]  # same verdicts
+
+
+def test_closed_loop_flight_has_continuous_angles(model: mujoco.MjModel) -> None:
+    """The paper's MuJoCo flight, 2.5 s (saturated until ~1.6 s) with the default allocator:
+    the commanded angles never jump by more than 0.2 rad but at branch changes."""
+    log, recorder = _fly(Allocator(model), 2.5)
+    assert log.status == "completed"
+    big, bad = _jumps(recorder.answers, rotor_geometry(model).thrust_max)
+    print(f"\nclosed loop: {big} angle steps > {STEP_LIMIT} rad, {len(bad)} not at a branch "
+          "change")
+    assert bad == []
+    assert big <= 30
+
+
+@pytest.mark.parametrize("failed", [(), (1,)], ids=["intact", "rotor1-failed"])
+def test_rate_limits_bound_every_step(model: mujoco.MjModel, saturated_flight: np.ndarray,
+                                      failed: tuple[int, ...]) -> None:
+    """With servo_rate and thrust_rate every command moves at most rate x dt from the previous
+    one (exactly, for healthy rotors), stays within its limits, and the rate stage reports
+    its active rate limits."""
+    allocator = Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE)
+    dt = allocator.dt
+    previous = allocator.allocate(saturated_flight[0], failed=set(failed))
+    stages, labels = set(), set()
+    healthy = [i for i in range(4) if i not in failed]
+    for wrench in saturated_flight[1:1500]:
+        answer = allocator.allocate(wrench, previous, failed=set(failed))
+        assert_within_limits(allocator, answer)
+        assert np.all(np.abs(answer.servo - previous.servo)[healthy] <= SERVO_RATE * dt)
+        assert np.all(np.abs(answer.push - previous.push)[healthy] <= SERVO_RATE * dt)
+        assert np.all(np.abs(answer.thrust - previous.thrust)[healthy] <= THRUST_RATE * dt)
+        stages.add(answer.stage)
+        labels.update(s.split("[")[0] for s in answer.active)
+        previous = answer
+    assert "rate" in stages
+    assert {"servo_rate", "push_rate", "thrust_rate"} <= labels
+
+
+def test_rate_limits_in_the_closed_loop(model: mujoco.MjModel) -> None:
+    """The paper flight with servo_rate = 10 rad/s: commands bounded by 0.01 rad per step,
+    and the vehicle still leaves saturation and tracks."""
+    log, recorder = _fly(Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE), 2.5)
+    assert log.status == "completed"
+    servo = np.array([a.servo for a in recorder.answers])
+    push = np.array([a.push for a in recorder.answers])
+    assert np.abs(np.diff(servo, axis=0)).max() <= SERVO_RATE * 1e-3
+    assert np.abs(np.diff(push, axis=0)).max() <= SERVO_RATE * 1e-3
+    assert all(a.feasible for a in recorder.answers[-300:])
+
+
+def test_rate_step_keeps_answers_within_reach(model: mujoco.MjModel) -> None:
+    """Slow demands (the paper's reference at 1 kHz) never reach the rate limits: the answers
+    are those without them (the rate layer only acts when needed)."""
+    times = np.arange(0.0, 2.0, 1e-3)
+    wrenches = paper_reference_wrenches(model, times)
+    free = _chain(Allocator(model), wrenches)
+    rated = _chain(Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE), wrenches)
+    assert all(a.stage == "pinv" for a in rated)
+    for a, b in zip(free, rated, strict=True):
+        np.testing.assert_array_equal(a.f, b.f)
+
+
+def test_a_far_demand_is_approached_at_the_rate_limits(model: mujoco.MjModel) -> None:
+    """From hover to a demand that needs 0.6 rad of tilt: the servos move 0.01 rad per step
+    (10 rad/s) and the demand is met after the slew, the residual shrinking on the way."""
+    allocator = Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE)
+    target = np.array([12.0, -8.0, 26.0, 0.3, -0.2, 0.4])
+    final = allocator.allocate(target)
+    assert final.feasible
+    previous = allocator.allocate(hover_wrench(model))
+    steps, limited, errors = 0, 0, []
+    while True:
+        answer = allocator.allocate(target, previous)
+        assert np.abs(answer.servo - previous.servo).max() <= SERVO_RATE * allocator.dt
+        assert np.abs(answer.push - previous.push).max() <= SERVO_RATE * allocator.dt
+        steps += 1
+        if answer.feasible:
+            break
+        assert answer.stage == "rate"
+        limited += any(s.startswith(("servo_rate", "push_rate")) for s in answer.active)
+        errors.append(np.abs(answer.residual).max())
+        assert steps < 200
+        previous = answer
+    slew = max(np.abs(final.servo).max(), np.abs(final.push).max())
+    assert steps >= 0.8 * slew / (SERVO_RATE * allocator.dt)
+    assert limited >= 0.9 * (steps - 1)
+    assert errors[-1] < 0.2 * errors[0]
+
+
+def test_continuity_never_changes_a_verdict(model: mujoco.MjModel, allocator: Allocator) -> None:
+    """Chained calls (each given the previous answer, as in flight) along a random walk across
+    the boundary of the attainable set: the same verdicts as independent calls (which the
+    conic oracle checks above), commands within limits."""
+    rng = np.random.default_rng(12)
+    chained = Allocator(model)
+    w = hover_wrench(model)
+    previous = None
+    verdicts = []
+    for k in range(1500):
+        w = w + np.concatenate([rng.normal(size=3) * 2.0, rng.normal(size=3) * 0.2])
+        w = hover_wrench(model) + 0.99 * (w - hover_wrench(model))  # stay near hover
+        previous = chained.allocate(w, previous)
+        if k % 10 == 0:
+            assert_within_limits(chained, previous)
+        alone = allocator.allocate(w)
+        assert previous.feasible == alone.feasible, w
+        if previous.feasible:
+            np.testing.assert_allclose(previous.achieved, w, atol=1e-6)
+        verdicts.append(previous.feasible)
+    assert 0.1 < np.mean(verdicts) < 0.9  # both sides of the boundary visited
+
+
+def test_continuity_keeps_the_verdict_beyond_the_polytope(model: mujoco.MjModel) -> None:
+    """Straight up at 79.5 N: inside the exact thrust balls (pseudo-inverse, feasible) but
+    beyond the QPs' polytopes. After a far previous answer the continuity check sends the
+    call to the QPs, which cannot meet it: the pseudo-inverse's answer stands."""
+    allocator = Allocator(model)
+    wrench = [0.0, 0.0, 79.5, 0.0, 0.0, 0.0]
+    assert allocator.allocate(wrench).feasible
+    previous = allocator.allocate([10, 10, 30, 0.5, -0.5, 0.2])
+    assert np.abs(previous.servo).max() > 0.4
+    answer = allocator.allocate(wrench, previous)
+    assert answer.feasible and answer.stage == "pinv"
+    np.testing.assert_allclose(answer.thrust, 79.5 / 4)
+
+
+def test_nearly_idle_rotor_keeps_its_angles_when_saturated(model: mujoco.MjModel) -> None:
+    """A saturated answer (given the previous one) whose rotor has a tiny thrust vector in
+    another corner of its tilt cone: the rotor keeps the previous angles (no ~pi flip of the
+    servo when f_y changes sign near f_z ~ 0), with the thrust of f along them."""
+    allocator = Allocator(model)
+    problem = allocator._problem(frozenset())
+    previous = allocator.allocate([3, 2, 30, 0.2, -0.3, 0.4])
+    f = previous.f.ravel().copy()
+    a, b = previous.servo[0], previous.push[0]
+    tiny = 5e-3  # N, below the soft hold (1e-3 T_max)
+    f[:3] = tiny * np.array([0.7, 0.7, 0.06])  # the opposite servo corner
+    held = allocator._finish(np.zeros(6), f.tolist(), problem, previous.servo, previous.push,
+                             "qp", "torque_first", [], soft_hold=True)
+    assert held.servo[0] == a and held.push[0] == b
+    d = np.array([np.sin(b), -np.sin(a) * np.cos(b), np.cos(a) * np.cos(b)])
+    assert held.thrust[0] == pytest.approx(max(0.0, d @ f[:3]), abs=1e-15)
+    free = allocator._finish(np.zeros(6), f.tolist(), problem, previous.servo, previous.push,
+                             "qp", "torque_first", [])
+    assert free.servo[0] < -1.4  # without the hold: the corner at -85 deg
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.floats(min_value=-80.0, max_value=80.0), min_size=6, max_size=6),
+    st.lists(st.floats(min_value=-80.0, max_value=80.0), min_size=6, max_size=6),
+    st.sampled_from([(), (2,), (0, 3)]),
+    st.sampled_from([(SERVO_RATE, THRUST_RATE), (SERVO_RATE, None), (None, 50.0)]),
+)
+def test_rate_limited_commands_are_always_within_reach(
+    model: mujoco.MjModel, first: list[float], second: list[float], failed: tuple[int, ...],
+    rates: tuple[float | None, float | None],
+) -> None:
+    allocator = _rate_allocators(model, rates)
+    previous = allocator.allocate(np.array(first) + hover_wrench(model), failed=set(failed))
+    answer = allocator.allocate(np.array(second) + hover_wrench(model), previous,
+                                failed=set(failed))
+    assert_within_limits(allocator, answer)
+    healthy = [i for i in range(4) if i not in failed]
+    servo_rate, thrust_rate = rates
+    if servo_rate is not None:
+        assert np.all(np.abs(answer.servo - previous.servo)[healthy] <= servo_rate * 1e-3)
+        assert np.all(np.abs(answer.push - previous.push)[healthy] <= servo_rate * 1e-3)
+    if thrust_rate is not None:
+        assert np.all(np.abs(answer.thrust - previous.thrust)[healthy] <= thrust_rate * 1e-3)
+
+
+_RATE_ALLOCATORS: dict[tuple, Allocator] = {}
+
+
+def _rate_allocators(model: mujoco.MjModel, rates: tuple) -> Allocator:
+    if rates not in _RATE_ALLOCATORS:
+        _RATE_ALLOCATORS[rates] = Allocator(model, servo_rate=rates[0], thrust_rate=rates[1])
+    return _RATE_ALLOCATORS[rates]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"continuity": -1.0}, "-1.0"),
+        ({"continuity": math.inf}, "inf"),
+        ({"servo_rate": 0.0}, "servo_rate"),
+        ({"servo_rate": -10.0}, "-10.0"),
+        ({"thrust_rate": math.nan}, "thrust_rate"),
+        ({"dt": 0.0}, "dt"),
+    ],
+)
+def test_bad_rate_arguments_raise_naming_the_value(model: mujoco.MjModel, kwargs: dict,
+                                                   match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Allocator(model, **kwargs)

@@ -58,13 +58,55 @@ Layers of :meth:`Allocator.allocate`:
    (a) follows only if (b)'s force error is below 1e-2 N; (b) is skipped when the torque lies
    outside the support function of the QPs' attainable torques in 64 directions (precomputed,
    exact for those directions, so it never skips an attainable torque).
-3. A rate-aware step (servo and rotor rate limits) is not implemented.
 
-After each layer the angles come from atan2 and are clipped to the margin-reduced ranges, the
-thrust to [T_min, T_max] (0 on failed rotors), and where an angle is undefined the previous one
-is held: both angles when T_i is below ``hold_thrust``, the servo angle alone when the thrust lies
-along the arm (sqrt(y^2 + z^2) below ``hold_thrust``). The achieved wrench is recomputed from these
-commands, so ``residual = achieved - demanded`` is exactly what the vehicle would produce.
+   Continuity (``continuity`` = mu > 0, default 1, and the previous answer given, as in
+   flight). In saturation the optimum of (b) is a face, not a point (eps alone picks one, and
+   its choice jumps with the demand), and a nearly idle rotor's direction costs the QP nothing:
+   the angles chattered between the corners of the tilt cone, +-85 deg, every few ms. So each
+   QP also minimises 1/2 (f - f_prev)^T M (f - f_prev), per rotor
+
+       M_i = mu (d d^T + (T_s / T~)^2 (e_a e_a^T / cos^2 b + e_b e_b^T))
+           ~ mu (dT^2 + T_s^2 (da^2 + db^2))   (linearised about the previous commands),
+
+   (d, e_a, e_b) the thrust axis and the unit servo and push tangents at the previous angles
+   (a, b), T_s = T_max, T~ = max(T_prev, 0.05 T_max): angle changes cost the same at any
+   thrust (0.1 rad ~ 2 N), servo motion near the gimbal singularity (|b| -> 85 deg) is
+   expensive, and a nearly idle rotor keeps its direction. (a) then minimises
+   1/2 ||f||^2 + that (the exact answer nearest the previous, drifting to the minimum norm), (b)
+   and (c) add it with weights 1 and 1/W: the force error of a saturated answer lags its least
+   value a little (in the paper flight, +0.6 % rms), the torque is met exactly as before.
+   Verdicts do not change: feasibility is (a)'s constraint set, the objective does not enter
+   it; (a) is tried unless the demand is certainly out of reach (beyond the support of the
+   attainable set in the normal direction of the last saturated answer, from its KKT
+   conditions, or, for a large pseudo-inverse violation, (b) without the term has force error
+   above 1e-2 N). A saturated answer's rotor below 1e-3 T_max keeps the previous angles with
+   the thrust of f along them (never in an exact answer). The fast path is taken only if no
+   hinge moves more than 0.05 rad from the previous answer: else (a) with the term answers,
+   so that the return from saturation to the pseudo-inverse is gradual. M is rebuilt (and
+   the QPs refactorised) only when a previous angle moved 0.1 rad, or a floored thrust 50 %,
+   since it was.
+3. Rate-aware step (``servo_rate`` rad/s for both hinges, ``thrust_rate`` N/s, ``dt`` s; off
+   by default; needs the previous answer). If layer 2's commands move some healthy rotor
+   further than rate x dt from the previous ones, QPs (a), (b), (c) (same objectives, from the
+   step layer 2 ended at) are solved again over the set each rotor can reach in one period,
+   a convex polyhedral inner approximation about the previous angles (a0, b0) and thrust T0:
+   servo within [a0 - da, a0 + da] (two exact half-spaces through the origin), push within
+   [b0 - da, b0 + da] (half-spaces in (x, s) with s = (y, z) . (-sin a0, cos a0), exact at the
+   servo angle a0; the joint limits' push faces use z, the same at a0 = 0), thrust below
+   min(T_max, T0 + dT) (the polytope scaled) and above T0 - dT (d_t . f >= T0 - dT along the
+   direction nearest layer 2's inside the angle box, an inner bound of ||f|| >= T0 - dT), all
+   intersected with the joint limits; da = servo_rate dt, dT = thrust_rate dt (less 1e-9
+   relative). The commands are then clipped to these boxes: every hinge moves at most da and
+   every thrust at most dT per call, exactly. Stage ``"rate"``; rate limits at their bound
+   are listed as ``servo_rate[i]``, ``push_rate[i]``, ``thrust_rate[i]``. The verdict is about
+   the rate-limited commands (a demand out of reach within one period is infeasible).
+
+After each layer the angles come from atan2 and are clipped to the margin-reduced ranges (in
+layer 3 the rate boxes), the thrust to [T_min, T_max] (0 on failed rotors), and where an angle
+is undefined the previous one is held: both angles when T_i is below ``hold_thrust``, the servo
+angle alone when the thrust lies along the arm (sqrt(y^2 + z^2) below ``hold_thrust``). The
+achieved wrench is recomputed from these commands, so ``residual = achieved - demanded`` is
+exactly what the vehicle would produce.
 
 Verdict and margin (dimensionless, in units of each rotor's T_max):
 
@@ -133,6 +175,14 @@ _ORDER_VIOLATION = 0.10
 # alone leaves at most ~3e-4 N on a feasible demand.
 _NEAR_FEASIBLE = 1e-2
 _TORQUE_DIRECTIONS = 64  # directions of the torque support check (speed only)
+# Continuity: the fast path's answer is taken only if no hinge angle moves more than this (rad)
+# from the previous answer's.
+_ACCEPT_ANGLE = 0.05
+_RATE_SHRINK = 1e-9
+# The continuity metric is rebuilt when a previous angle moved more than this (rad) since it
+# was, or a thrust (floored) by more than this fraction.
+_METRIC_ANGLE = 0.1
+_METRIC_THRUST = 0.5
 _FLOAT_MAX = float(np.finfo(float).max)
 
 
@@ -164,11 +214,15 @@ class Allocation:
         active: limits at their bound, e.g. ``"thrust_max[2]"`` (the thrust polytope or ball),
             ``"thrust_min[1]"`` (z at T_min: the hemisphere when T_min = 0), ``"servo_hi[0]"``,
             ``"servo_lo[0]"``, ``"push_hi[3]"``, ``"push_lo[3]"``; ``"failed[i]"`` for failed
-            rotors. Tilt limits of an idle rotor (thrust ~ 0, where all meet) are not listed.
-        stage: ``"pinv"`` (layer 1) or ``"qp"`` (layer 2).
+            rotors; in layer 3 also ``"servo_rate[i]"``, ``"push_rate[i]"``,
+            ``"thrust_rate[i]"`` (a rate limit at its bound). Tilt limits of an idle rotor
+            (thrust ~ 0, where all meet) are not listed.
+        stage: ``"pinv"`` (layer 1), ``"qp"`` (layer 2) or ``"rate"`` (layer 3: the rate
+            limits changed the answer).
         qp_step: ``""`` for pinv; ``"exact"``, ``"torque_first"``, ``"weighted"`` for QPs (a),
-            (b), (c) of the module docstring; ``"fallback"`` if every QP failed (the clipped
-            pseudo-inverse answer, not expected in practice).
+            (b), (c) of the module docstring (in layer 3: over the reachable set);
+            ``"fallback"`` if every QP failed (the clipped pseudo-inverse answer, or in layer 3
+            layer 2's answer clipped to the rate boxes; not expected in practice).
         failed: indices of the failed rotors (thrust 0, angles held), sorted.
     """
 
@@ -303,6 +357,11 @@ class _Problem:
             (3 * i, float(alloc.thrust_max[i]), *alloc._servo_lim[i], *alloc._push_lim[i])
             for i in self.healthy
         )
+        # For _finish: (j, servo lo, hi, push lo, hi, thrust lo, hi).
+        self.finish_rotors = tuple(
+            (j, slo, shi, plo, phi, alloc.thrust_min, tmax)
+            for j, tmax, slo, shi, plo, phi in self.fast_rotors
+        )
         if nh == 0:
             return
         pinv = np.linalg.pinv(a)
@@ -364,6 +423,33 @@ class _Problem:
         h_c = a_tau.T @ a_tau + (a_u.T @ a_u + _EPS_REG * eye) / _TORQUE_WEIGHT
         self.qp_weighted = _Qp(h_c, None, g, g_upper, bound_lo, bound_hi, settings,
                                bound_names, g_names)
+        # The same with the continuity term 1/2 (f - f_prev)^T M (f - f_prev) (used when the
+        # previous answer is given; M changes every call): their own workspaces, so each
+        # warm-starts from its own history.
+        mu = alloc.continuity
+        self.mu = mu
+        self.h_a, self.h_b, self.h_c = eye, h_b, h_c
+        e_b = self.torque_basis_t @ a_tau
+        self.qp_exact_prox = _Qp(eye * (1 + mu), e_a, g, g_upper, bound_lo, bound_hi,
+                                 settings, bound_names, g_names)
+        self.qp_torque_prox = _Qp(h_b + mu * eye, e_b, g, g_upper, bound_lo, bound_hi,
+                                  settings, bound_names, g_names)
+        self.qp_weighted_prox = _Qp(h_c + (mu / _TORQUE_WEIGHT) * eye, None, g, g_upper,
+                                    bound_lo, bound_hi, settings, bound_names, g_names)
+        # Layer 3 (rate limits): per healthy rotor 5 rows that change every call (servo hi /
+        # lo, push hi / lo, thrust lower bound) before its polytope rows; built on first use.
+        self._rate_setup = (eye, e_a, e_b, h_b, h_c, bound_lo, bound_hi, settings, bound_names,
+                            len(alloc.ball_normals), alloc.ball_normals)
+        self.rate_qps: tuple[_Qp, _Qp, _Qp] | None = None
+        self.zero_q = np.zeros(3 * nh)
+        self.continuity: _Continuity | None = None  # the last continuity metric
+        self.separator: np.ndarray | None = None  # the last saturated answer's normal
+        self.metric_version = 0
+        # Flat indices of the 3 x 3 diagonal blocks of a (3 nh x 3 nh) matrix, rotor by rotor.
+        self.block_index = np.array(
+            [(3 * s + r) * 3 * nh + 3 * s + c for s in range(nh) for r in range(3)
+             for c in range(3)], dtype=int)
+
         self.cols_list = self.cols.tolist()
         # Demand -> QP data in one product: (b) [q; e] and (c) q.
         pick_u, pick_tau = np.eye(6)[:3], np.eye(6)[3:]
@@ -381,6 +467,53 @@ class _Problem:
             support += (directions @ torque_i).max(axis=1)
         self.torque_dirs = directions @ pick_tau  # (M, 6): d . tau = torque_dirs @ w
         self.torque_support = support.tolist()
+        # The same for whole wrenches, in any one direction d: h(d) = sum over rotors of the
+        # max over the rotor's vertices v of (A_i v) . d; rows A_i v, grouped by rotor.
+        # Padded to the same count per rotor (repeating a vertex) for one reshape.
+        points = [(a[:, 3 * slot : 3 * slot + 3] @ alloc._rotor_vertices(i).T).T
+                  for slot, i in enumerate(self.healthy)]
+        count = max((len(p) for p in points), default=0)
+        self.wrench_points = np.vstack(
+            [np.vstack([p, np.repeat(p[:1], count - len(p), axis=0)]) for p in points]
+        ) if points else np.zeros((0, 6))
+        self.wrench_shape = (nh, count)
+
+    def rate_workspaces(self) -> tuple[_Qp, _Qp, _Qp]:
+        """The three layer-3 workspaces (exact, torque first, weighted), built on first use."""
+        if self.rate_qps is None:
+            (eye, e_a, e_b, h_b, h_c, bound_lo, bound_hi, settings, bound_names, k,
+             normals) = self._rate_setup
+            nh = self.nh
+            rows, upper, names = [], [], []
+            # Placeholder rate rows (the untilted cone, no lower thrust bound): overwritten.
+            placeholder = ([0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0],
+                           [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0])
+            for slot, i in enumerate(self.healthy):
+                for r, normal in enumerate(list(placeholder) + list(normals)):
+                    row = np.zeros(3 * nh)
+                    row[3 * slot : 3 * slot + 3] = normal
+                    rows.append(row)
+                    upper.append(0.0 if r < 4 else _INF if r == 4 else 1.0)
+                    names.append((i, r < 4, ""))
+            g, g_upper = np.array(rows), np.array(upper)
+            self.rate_qps = tuple(
+                _Qp(h, e, g, g_upper, bound_lo, bound_hi, settings, list(bound_names),
+                    list(names))
+                for h, e in ((eye, e_a), (h_b, e_b), (h_c, None))
+            )
+            stride = 5 + k
+            for qp in self.rate_qps:
+                ncol = 3 * nh
+                rows_index, upper_index, ball_index = [], [], []
+                for slot in range(nh):
+                    r0 = qp.n_eq + slot * stride  # the rotor's first row in qp.rows
+                    for r in range(5):
+                        rows_index += [(r0 + r) * ncol + 3 * slot + c for c in range(3)]
+                        upper_index.append(qp.g_start + slot * stride + r)
+                    ball_index += [qp.g_start + slot * stride + 5 + r for r in range(k)]
+                qp.rate_index = (np.array(rows_index), np.array(upper_index),
+                                 np.array(ball_index), qp.names[: qp.g_start])
+        return self.rate_qps
 
 
 def _is_real(value: object) -> bool:
@@ -401,6 +534,19 @@ def _range_basis(a: np.ndarray) -> np.ndarray:
     u, s, _ = np.linalg.svd(a, full_matrices=False)
     rank = int(np.sum(s > s[0] * 1e-10)) if s.size and s[0] > 0 else 0
     return u[:, :rank]
+
+
+class _Continuity:
+    """The continuity term of one call: M (the metric, built at angles and thrusts ``at``),
+    the QP matrices with it, and the linear term M f_prev."""
+
+    __slots__ = ("at", "m", "h_a", "h_b", "h_c", "version", "lin")
+
+    def __init__(self, at: list[tuple[float, float, float]], m: np.ndarray, h_a: np.ndarray,
+                 h_b: np.ndarray, h_c: np.ndarray, version: int) -> None:
+        self.at, self.m, self.h_a, self.h_b, self.h_c = at, m, h_a, h_b, h_c
+        self.version = version
+        self.lin = np.zeros(0)
 
 
 class _Qp:
@@ -426,12 +572,15 @@ class _Qp:
         self.n_eq = n_eq
         self.eq = slice(self.n_bounds, self.n_bounds + n_eq)
         rows = g if e is None else np.vstack([e, g])
+        self.rows = np.ascontiguousarray(rows, dtype=float)  # E and G (layer 3 edits G rows)
+        self.g_start = self.n_bounds + n_eq  # index of the first G row among all constraints
         self.upper = np.concatenate([bound_hi, np.zeros(n_eq), g_upper])
         self.lower = np.concatenate([bound_lo, np.zeros(n_eq), np.full(len(g_upper), -_INF)])
         # Per constraint (bounds, equalities, rows): (rotor, is a tilt face, label) or None.
         self.names: list[tuple[int, bool, str] | None] = bound_names + [None] * n_eq + g_names
         sense = np.zeros(len(self.upper), dtype=np.int32)
         sense[self.eq] = 5  # equality
+        self.h_version = 0  # the continuity metric its H holds (layer 2's prox workspaces)
         self.model = daqp.Model()
         self.model.settings = settings
         exitflag, _ = self.model.setup(
@@ -442,19 +591,44 @@ class _Qp:
             raise RuntimeError(f"DAQP setup failed with exit flag {exitflag}")
 
     def solve(
-        self, q: np.ndarray | None, e: np.ndarray | None
+        self, q: np.ndarray | None, e: np.ndarray | None, h: np.ndarray | None = None
     ) -> tuple[list[float], np.ndarray, _Qp, float] | None:
-        """Update q and/or e, solve. Returns the minimiser x (a list), the multipliers, this
-        workspace and the optimal cost; None if DAQP finds no solution (infeasible or failed)."""
+        """Update q and/or e (and H if given), solve. Returns the minimiser x (a list), the
+        multipliers, this workspace and the optimal cost; None if DAQP finds no solution
+        (infeasible or failed)."""
         if e is not None:
             self.upper[self.eq] = e
             self.lower[self.eq] = e
-            if q is None:
-                self.model.update(bupper=self.upper, blower=self.lower)
-            else:
+            if h is not None:
+                self.model.update(H=h, f=q, bupper=self.upper, blower=self.lower)
+            elif q is not None:
                 self.model.update(f=q, bupper=self.upper, blower=self.lower)
+            else:
+                self.model.update(bupper=self.upper, blower=self.lower)
+        elif h is not None:
+            self.model.update(H=h, f=q)
         elif q is not None:
             self.model.update(f=q)
+        x, fval, exitflag, info = self.model.solve()
+        if exitflag != 1:
+            return None
+        xl = x.tolist()
+        if not math.isfinite(sum(xl)):
+            return None
+        return xl, info["lam"], self, fval
+
+    def solve_all(
+        self, q: np.ndarray, e: np.ndarray | None, h: np.ndarray
+    ) -> tuple[list[float], np.ndarray, _Qp, float] | None:
+        """Like ``solve``, after ``rows``, ``upper`` and ``lower`` were edited in place:
+        every datum updated at once."""
+        if e is not None:
+            self.upper[self.eq] = e
+            self.lower[self.eq] = e
+        self.model.update(H=h, f=q, A=self.rows, bupper=self.upper, blower=self.lower)
+        return self._run()
+
+    def _run(self) -> tuple[list[float], np.ndarray, _Qp, float] | None:
         x, fval, exitflag, info = self.model.solve()
         if exitflag != 1:
             return None
@@ -485,12 +659,22 @@ class Allocator:
             facets, less attainable set lost (rho closer to 1), slightly slower QPs.
         tolerance: largest residual component of a feasible answer, N and N m.
         hold_thrust: below this thrust (N) a rotor's angles are undefined and held.
+        continuity: mu >= 0, the weight of the continuity term of the QPs when the previous
+            answer is given (module docstring; relative to the unit weight of the squared
+            force error, N^2; 0: off, the answers of independent calls).
+        servo_rate: slew-rate limit of both hinges of every rotor, rad/s (None: none). A
+            hobby servo: 0.1 s per 60 deg, about 10 rad/s.
+        thrust_rate: rate limit of each rotor's thrust, N/s (None: none). Consistent with the
+            model's 30 ms first-order rotor lag: T_max / 0.03 s = 667 N/s.
+        dt: the period between consecutive calls, s (the control period: 1 ms in
+            ``tiltquad.sim``), for the rate limits.
 
     Raises:
         ValueError: a negative or non-finite ``tilt_margin``, one that leaves no tilt range, a
             ``thrust_min`` outside [0, rho T_max), an unknown rotor index in ``failed``, an
-            unknown ``ball_facets``, or a non-positive ``tolerance`` / negative ``hold_thrust``.
-            The message names the value.
+            unknown ``ball_facets``, a non-positive ``tolerance`` / negative ``hold_thrust``, a
+            negative or non-finite ``continuity``, a non-positive or non-finite rate or
+            ``dt``. The message names the value.
     """
 
     def __init__(
@@ -503,6 +687,10 @@ class Allocator:
         ball_facets: int = 61,
         tolerance: float = 1e-6,
         hold_thrust: float = 1e-9,
+        continuity: float = 1.0,
+        servo_rate: float | None = None,
+        thrust_rate: float | None = None,
+        dt: float = 1e-3,
     ) -> None:
         geometry = (
             model_or_geometry
@@ -562,6 +750,40 @@ class Allocator:
         if not (_is_real(hold_thrust) and hold_thrust >= 0):
             raise ValueError(f"hold_thrust must be >= 0 N, got {hold_thrust!r}")
         self.hold_thrust = float(hold_thrust)
+        if not (_is_real(continuity) and math.isfinite(continuity) and continuity >= 0):
+            raise ValueError(f"continuity must be a finite number >= 0, got {continuity!r}")
+        self.continuity = float(continuity)
+        for name, value in (("servo_rate", servo_rate), ("thrust_rate", thrust_rate)):
+            if value is not None and not (_is_real(value) and value > 0 and value < math.inf):
+                raise ValueError(f"{name} must be None or a positive finite number, "
+                                 f"got {value!r}")
+        if not (_is_real(dt) and dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        self.servo_rate = None if servo_rate is None else float(servo_rate)
+        self.thrust_rate = None if thrust_rate is None else float(thrust_rate)
+        self.dt = float(dt)
+        self._rate = servo_rate is not None or thrust_rate is not None
+        # Per-period steps, less 1e-9 relative so that round-off never takes a command past them.
+        self._servo_step = (math.inf if servo_rate is None
+                            else self.servo_rate * self.dt * (1 - _RATE_SHRINK))
+        self._thrust_step = (math.inf if thrust_rate is None
+                             else self.thrust_rate * self.dt * (1 - _RATE_SHRINK))
+        # The fast path's answer is taken only if no angle moves further than this from the
+        # previous answer's (nor beyond the rate limits); else the QPs (continuity) answer.
+        self._step_check = self.continuity > 0.0 or self._rate
+        self._accept_angle = min(_ACCEPT_ANGLE if self.continuity > 0.0 else math.inf,
+                                 self._servo_step)
+        self._accept_thrust = self._thrust_step
+        self._continuity_scale = [float(t) for t in self.thrust_max]
+        self._continuity_floor = [0.05 * float(t) for t in self.thrust_max]
+        self._soft_hold = [1e-3 * float(t) for t in self.thrust_max]
+        # Layer 3 constraint labels per rotor: (rotor, is a tilt face, label).
+        self._rate_labels = [
+            tuple((i, name[0] in "sp", f"{name}[{i}]")
+                  for name in ("servo_rate", "servo_hi", "servo_lo", "push_rate", "push_hi",
+                               "push_lo", "thrust_rate", "thrust_max"))
+            for i in range(self.n_rotors)
+        ]
 
         # Scalars for the hot path.
         self._tmax = [float(t) for t in self.thrust_max]
@@ -651,8 +873,10 @@ class Allocator:
         Args:
             wrench: w = [u; tau_b], shape (6,): body force (N) and body torque about the core
                 origin = centre of mass (N m), core body frame.
-            previous: the previous answer, whose angles are held where the new ones are
-                undefined (thrust ~ 0, or along the arm); None holds zero angles.
+            previous: the previous answer (as in flight, one period dt before): its angles
+                are held where the new ones are undefined (thrust ~ 0, or along the arm), the
+                QPs keep close to it (continuity) and the rate limits are about it. None:
+                an independent call, zero angles held, no rate limits.
             failed: rotors (0-based) failed for this call; None uses the allocator's default.
 
         Returns:
@@ -689,7 +913,7 @@ class Allocator:
             if problem.nh == 0:
                 return self._finish(w, [0.0] * (3 * self.n_rotors), problem, hold_servo,
                                     hold_push, "pinv", "")
-            return self._qp(w, wl, problem, hold_servo, hold_push)
+            return self._qp(w, wl, problem, hold_servo, hold_push, previous=previous)
 
         # Layer 1: pseudo-inverse, accepted inside the exact limits.
         # One product: [f (3n); A f (6); A f - w (6); tilt slacks / T_max].
@@ -698,7 +922,7 @@ class Allocator:
         nf = problem.n_f
         margin = min(bl[nf + 12 :], default=math.inf)
         if margin < 0.0:
-            return self._qp(w, wl, problem, hold_servo, hold_push, bl, -margin)
+            return self._qp(w, wl, problem, hold_servo, hold_push, bl, -margin, previous)
         n = self.n_rotors
         thrust = [0.0] * n
         speed = [0.0] * n
@@ -708,18 +932,26 @@ class Allocator:
         tmin = self.thrust_min
         inv_kf = self._inv_kf
         hypot, atan2, sqrt = math.hypot, math.atan2, math.sqrt
+        step_check = previous is not None and self._step_check
+        far = False
+        if step_check:
+            accept_angle, accept_thrust = self._accept_angle, self._accept_thrust
+            prev_thrust = previous.thrust.tolist()
         for j, tmax, slo, shi, plo, phi in problem.fast_rotors:
             x, y, z = bl[j], bl[j + 1], bl[j + 2]
             yz = hypot(y, z)
             t = hypot(x, yz)
             if t > tmax or z < tmin:
                 violation = max(t - tmax, tmin - z) / tmax
-                return self._qp(w, wl, problem, hold_servo, hold_push, bl, violation)
+                return self._qp(w, wl, problem, hold_servo, hold_push, bl, violation, previous)
             if yz <= hold:  # an angle to hold: the general path
                 return self._finish(w, bl[:nf], problem, hold_servo, hold_push, "pinv", "")
             a = atan2(-y, z)
             b = atan2(x, yz)
             i = j // 3
+            if step_check and (abs(a - servo[i]) > accept_angle or abs(b - push[i]) > accept_angle
+                               or abs(t - prev_thrust[i]) > accept_thrust):
+                far = True  # from the previous answer (continuity, rate limits): the QPs
             # Round-off guard only: the limits were checked above.
             servo[i] = slo if a < slo else shi if a > shi else a
             push[i] = plo if b < plo else phi if b > phi else b
@@ -728,6 +960,12 @@ class Allocator:
             slack = (tmax - t if tmax - t < z - tmin else z - tmin) / tmax
             if slack < margin:
                 margin = slack
+        if far:
+            answer = self._qp(w, wl, problem, hold_servo, hold_push, bl, 0.0, previous)
+            if answer.feasible or self._rate:
+                return answer
+            # Inside the exact balls but not the QPs' polytopes: the verdict is the
+            # pseudo-inverse's (feasible), and so is the answer.
         if problem.failed:
             self._clip_held(servo, push, problem.failed)
         # At full rank A A^+ = I: the residual is round-off, the answer feasible.
@@ -757,8 +995,10 @@ class Allocator:
         hold_push: np.ndarray,
         bl: list[float] | None = None,
         violation: float = 0.0,
+        previous: Allocation | None = None,
     ) -> Allocation:
-        """Layer 2: QPs (a) exact, (b) torque first, (c) weighted (module docstring).
+        """Layer 2: QPs (a) exact, (b) torque first, (c) weighted (module docstring), with
+        the continuity term when ``previous`` is given; then layer 3 (rate limits) if set.
 
         The answer is: (a)'s if the demand is feasible, else (b)'s if the torque is attainable,
         else (c)'s. Only the order of trying differs: a pseudo-inverse that breaks its limits by
@@ -771,12 +1011,70 @@ class Allocator:
         peak = max(map(abs, wl))
         if peak > self._demand_cap:
             wq = w * (self._demand_cap / peak)
+        if previous is None:  # the hot path: no continuity term, no rate limits
+            answer, step = self._layer2_plain(wq, wl, w, peak, problem, violation)
+            if answer is None:  # every QP failed (not expected): the clipped pinv answer
+                fl = bl[: problem.n_f] if bl is not None else [0.0] * (3 * self.n_rotors)
+                return self._finish(w, fl, problem, hold_servo, hold_push, "qp", "fallback")
+            names = answer[2].names
+            return self._finish(
+                w, answer[0] if not problem.failed else self._full_f(answer[0], problem),
+                problem, hold_servo, hold_push, "qp", step,
+                [names[k] for k in np.flatnonzero(answer[1]).tolist()])
+        cont = None
+        if problem.mu > 0.0:
+            cont = self._continuity(previous, problem)
+            answer, step = self._layer2(wq, wl, w, peak, problem, violation, cont,
+                                        separated=self._separated(wq, peak, previous, problem))
+            if answer is not None and step != "exact":
+                self._remember_normal(answer, step, wq, problem)
+        else:
+            answer, step = self._layer2_plain(wq, wl, w, peak, problem, violation)
+        # Continuity: nearly idle rotors of a saturated answer keep their previous angles
+        # (never in an exact answer, whose verdict it could change).
+        soft = cont is not None and step != "exact"
+        if answer is None:  # every QP failed (not expected): the clipped pseudo-inverse answer
+            fl = bl[: problem.n_f] if bl is not None else [0.0] * (3 * self.n_rotors)
+            step, rows = "fallback", None
+        else:
+            fl = answer[0] if not problem.failed else self._full_f(answer[0], problem)
+            names = answer[2].names
+            rows = [names[k] for k in np.flatnonzero(answer[1]).tolist()]
+        if self._rate and problem.nh:
+            rated = self._rate_step(w, wq, wl, peak, problem, previous, fl, step, cont, soft)
+            if rated is not None:
+                return rated
+        return self._finish(w, fl, problem, hold_servo, hold_push, "qp", step, rows, soft)
+
+    @staticmethod
+    def _full_f(xl: list[float], problem: _Problem) -> list[float]:
+        """The QP variables (healthy rotors) as 3n thrust-vector components."""
+        if not problem.failed:
+            return xl
+        fl = [0.0] * problem.n_f
+        for k, c in enumerate(problem.cols_list):
+            fl[c] = xl[k]
+        return fl
+
+    @staticmethod
+    def _active_rows(
+        answer: tuple[list[float], np.ndarray, _Qp, float],
+    ) -> list[tuple[int, bool, str] | None]:
+        """The labels of the constraints with nonzero multipliers."""
+        names = answer[2].names
+        return [names[k] for k in np.flatnonzero(answer[1]).tolist()]
+
+    def _layer2_plain(
+        self, wq: np.ndarray, wl: list[float], w: np.ndarray, peak: float, problem: _Problem,
+        violation: float,
+    ) -> tuple[tuple[list[float], np.ndarray, _Qp, float] | None, str]:
+        """``_layer2`` without the continuity term (no previous answer): the hot path."""
         exact_first = violation < _ORDER_VIOLATION
         answer, step = None, "exact"
         if exact_first:
             answer = self._solve_exact(wq, problem)
         if answer is None:
-            answer, step = None, "weighted"
+            step = "weighted"
             reach = (problem.torque_dirs @ wq).tolist()
             if max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak:
                 qb = problem.torque_map @ wq
@@ -796,31 +1094,324 @@ class Allocator:
                     exact = self._solve_exact(wq, problem)
                     if exact is not None:
                         answer, step = exact, "exact"
-        if answer is None:  # every QP failed (not expected): the clipped pseudo-inverse answer
-            fl = bl[: problem.n_f] if bl is not None else [0.0] * (3 * self.n_rotors)
-            return self._finish(w, fl, problem, hold_servo, hold_push, "qp", "fallback", None)
-        xl, lam, qp, _ = answer
-        if problem.failed:
-            fl = [0.0] * (3 * self.n_rotors)
-            for k, c in enumerate(problem.cols_list):
-                fl[c] = xl[k]
-        else:
-            fl = xl
-        names = qp.names
-        rows = [names[k] for k in np.flatnonzero(lam).tolist()]
-        return self._finish(w, fl, problem, hold_servo, hold_push, "qp", step, rows)
+        return answer, step
 
     def _solve_exact(
         self, wq: np.ndarray, problem: _Problem
     ) -> tuple[list[float], np.ndarray, _Qp, float] | None:
-        """QP (a); None if the demand is infeasible (or, at lost rank, outside the range)."""
-        qp = problem.qp_exact
-        answer = qp.solve(None, wq if problem.fast else problem.range_basis_t @ wq)
+        """QP (a) without the continuity term; None if the demand is infeasible (or, at lost
+        rank, outside the range)."""
+        answer = problem.qp_exact.solve(None, wq if problem.fast else problem.range_basis_t @ wq)
         if answer is None:
             return None
         if not problem.fast and np.abs(problem.a @ np.array(answer[0]) - wq).max() > self.tolerance:
             return None
         return answer
+
+    def _layer2(
+        self,
+        wq: np.ndarray,
+        wl: list[float],
+        w: np.ndarray,
+        peak: float,
+        problem: _Problem,
+        violation: float,
+        cont: _Continuity | None,
+        qps: tuple[_Qp, _Qp, _Qp] | None = None,
+        start: str = "",
+        separated: bool = False,
+    ) -> tuple[tuple[list[float], np.ndarray, _Qp, float] | None, str]:
+        """The QP answer of layer 2 with the continuity term (or, with ``qps`` = the rate
+        workspaces, of layer 3) and its step. ``cont``: the continuity term
+        (``_continuity``), or None (layer 3 without it). ``start``: the step
+        to begin with (layer 3: the step layer 2 ended at; the steps before it are known to
+        be infeasible). ``separated``: the demand is known to be out of (a)'s reach."""
+        nx = 3 * problem.nh
+        if cont is not None:
+            lin = cont.lin
+            q_a = -lin
+        else:
+            lin = q_a = None
+        if qps is None:
+            if cont is None:
+                qp_a, qp_b, qp_c = problem.qp_exact, problem.qp_torque, problem.qp_weighted
+            else:
+                qp_a, qp_b, qp_c = (problem.qp_exact_prox, problem.qp_torque_prox,
+                                    problem.qp_weighted_prox)
+        else:
+            qp_a, qp_b, qp_c = qps
+        if cont is None:  # the rate workspaces always take H (one update with A)
+            h_a, h_b, h_c = ((None, None, None) if qps is None
+                             else (problem.h_a, problem.h_b, problem.h_c))
+        else:
+            h_a, h_b, h_c = cont.h_a, cont.h_b, cont.h_c
+        e_a = wq if problem.fast else problem.range_basis_t @ wq
+        if qps is None and cont is None:
+            def run(qp: _Qp, q: np.ndarray | None, e: np.ndarray | None,
+                    h: np.ndarray | None) -> tuple[list[float], np.ndarray, _Qp, float] | None:
+                return qp.solve(q, e, h)
+        elif qps is None:
+            version = cont.version
+
+            def run(qp: _Qp, q: np.ndarray | None, e: np.ndarray | None,
+                    h: np.ndarray | None) -> tuple[list[float], np.ndarray, _Qp, float] | None:
+                # H only when the metric changed since this workspace's last solve.
+                if qp.h_version == version:
+                    return qp.solve(q, e, None)
+                qp.h_version = version
+                return qp.solve(q, e, h)
+        else:
+            write_rate_rows = self._write_rate_rows
+
+            def run(qp: _Qp, q: np.ndarray | None, e: np.ndarray | None,
+                    h: np.ndarray | None) -> tuple[list[float], np.ndarray, _Qp, float] | None:
+                write_rate_rows(qp, problem)
+                return qp.solve_all(q if q is not None else problem.zero_q, e, h)
+
+        def solve_exact() -> tuple[list[float], np.ndarray, _Qp, float] | None:
+            answer = run(qp_a, q_a, e_a, h_a)
+            if answer is None:
+                return None
+            if not problem.fast and (np.abs(problem.a @ np.array(answer[0]) - wq).max()
+                                     > self.tolerance):
+                return None
+            return answer
+
+        exact_first = violation < _ORDER_VIOLATION and not separated
+        answer, step = None, "exact"
+        if separated and not start:
+            start = "torque_first"
+        if start in ("", "exact") and exact_first:
+            answer = solve_exact()
+        if answer is None:
+            step = "weighted"
+            reach = (problem.torque_dirs @ wq).tolist()
+            if start != "weighted" and (
+                max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak
+            ):
+                qb = problem.torque_map @ wq
+                if cont is None:
+                    answer = run(qp_b, qb[:nx], qb[nx:], h_b)
+                elif exact_first or start == "torque_first":
+                    answer = run(qp_b, qb[:nx] - lin, qb[nx:], h_b)
+                else:
+                    # With the continuity term (b)'s force error is not the least one, so it
+                    # cannot rule (a) out: (b) without it decides whether (a) is tried.
+                    plain = (problem.qp_torque.solve(qb[:nx], qb[nx:]) if qps is None else
+                             run(qp_b, qb[:nx], qb[nx:], problem.h_b))
+                    if plain is not None and self._force_error2(plain, wl, wq, w) <= (
+                            _NEAR_FEASIBLE * _NEAR_FEASIBLE):
+                        answer = solve_exact()
+                        if answer is not None:
+                            return answer, "exact"
+                    answer = run(qp_b, qb[:nx] - lin, qb[nx:], h_b) if plain is not None else None
+                step = "torque_first"
+            if answer is None:
+                q_c = problem.weighted_map @ wq
+                if cont is not None:
+                    q_c = q_c - lin / _TORQUE_WEIGHT
+                answer = run(qp_c, q_c, None, h_c)
+                step = "weighted"
+            elif not exact_first and start != "torque_first" and cont is None:
+                if self._force_error2(answer, wl, wq, w) <= _NEAR_FEASIBLE * _NEAR_FEASIBLE:
+                    exact = solve_exact()
+                    if exact is not None:
+                        answer, step = exact, "exact"
+        return answer, step
+
+    def _separated(self, wq: np.ndarray, peak: float, previous: Allocation,
+                   problem: _Problem) -> bool:
+        """True if wq is certainly outside the QPs' attainable wrench set: beyond its
+        support h(d) in the direction d normal to that set at the last saturated QP answer
+        (from its KKT conditions, ``_remember_normal``), which along a saturated trajectory
+        nearly always separates. Saves (a) and the plain (b) of the continuity path in
+        saturation (speed only: a False never changes an answer, a True is a certificate)."""
+        d = problem.separator
+        if d is None or previous.feasible:
+            return False
+        values = problem.wrench_points @ d
+        values.shape = problem.wrench_shape
+        support = float(values.max(axis=1).sum())
+        return float(wq @ d) > support + 1e-9 * (1.0 + peak)
+
+    @staticmethod
+    def _remember_normal(answer: tuple[list[float], np.ndarray, _Qp, float], step: str,
+                         wq: np.ndarray, problem: _Problem) -> None:
+        """Store d, a normal of the QPs' attainable wrench set at a saturated answer x, for
+        ``_separated``: from the KKT conditions, A^T d is in the normal cone of the limits at
+        x, with d = [u - A_u x; -Q_tau lambda_eq] for QP (b) (lambda_eq: the multipliers of
+        Q_tau^T A_tau f = Q_tau^T tau) and d = [(u - A_u x) / W; tau - A_tau x] for (c)."""
+        x = np.array(answer[0])
+        if step == "torque_first":
+            lam = answer[1][answer[2].eq]
+            d = np.concatenate([wq[:3] - problem.a[:3] @ x, -(problem.torque_basis_t.T @ lam)])
+        else:
+            d = wq - problem.a @ x
+            d[:3] *= 1.0 / _TORQUE_WEIGHT
+        norm = math.sqrt(float(d @ d))
+        problem.separator = d / norm if norm > 0.0 and math.isfinite(norm) else None
+
+    @staticmethod
+    def _force_error2(
+        answer: tuple[list[float], np.ndarray, _Qp, float], wl: list[float], wq: np.ndarray,
+        w: np.ndarray,
+    ) -> float:
+        """||A_u x - u||^2 of a QP (b) answer without the continuity term, from its optimal
+        cost: 2 fval + ||u||^2 - eps ||x||^2."""
+        xl, fval = answer[0], answer[3]
+        u2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2] if wq is w else float(wq[:3] @ wq[:3])
+        return 2.0 * fval + u2 - _EPS_REG * sum(v * v for v in xl)
+
+    def _rate_step(
+        self,
+        w: np.ndarray,
+        wq: np.ndarray,
+        wl: list[float],
+        peak: float,
+        problem: _Problem,
+        previous: Allocation,
+        fl: list[float],
+        step: str,
+        cont: _Continuity | None,
+        soft: bool,
+    ) -> Allocation | None:
+        """Layer 3. None if layer 2's thrust vectors ``fl`` are within the rate limits of
+        ``previous`` for every healthy rotor; else the same lexicographic QPs over the set each
+        rotor can reach in one period dt (module docstring), the commands clipped to the rate
+        boxes."""
+        d_angle, d_thrust = self._servo_step, self._thrust_step
+        rate_servo = d_angle < math.inf
+        rho = self.ball_ratio
+        tmin, hold, soft_hold = self.thrust_min, self.hold_thrust, self._soft_hold
+        prev_a, prev_b = previous.servo.tolist(), previous.push.tolist()
+        prev_t = previous.thrust.tolist()
+        sin, cos, atan2, hypot = math.sin, math.cos, math.atan2, math.hypot
+        edge = math.pi / 2 - 1e-12
+        boxes, inside = [], True
+        values, uppers, ball_uppers, labels = [], [], [], []
+        k = len(self.ball_normals)
+        for j, tmax, slo, shi, plo, phi in problem.fast_rotors:
+            i = j // 3
+            a0 = min(max(prev_a[i], slo), shi)
+            b0 = min(max(prev_b[i], plo), phi)
+            t0 = prev_t[i]
+            alo, ahi = max(slo, a0 - d_angle), min(shi, a0 + d_angle)
+            blo, bhi = max(plo, b0 - d_angle), min(phi, b0 + d_angle)
+            tlo, thi = max(tmin, t0 - d_thrust), min(tmax, t0 + d_thrust)
+            if thi < tlo:
+                thi = tlo
+            boxes.append((alo, ahi, blo, bhi, tlo, thi))
+            # Layer 2's commands for this rotor (as _finish makes them, before clipping).
+            x, y, z = fl[j], fl[j + 1], fl[j + 2]
+            yz = hypot(y, z)
+            t = hypot(x, yz)
+            if soft and t < soft_hold[i]:
+                a, b = prev_a[i], prev_b[i]
+            else:
+                a = atan2(-y, z) if yz > hold else prev_a[i]
+                b = atan2(x, yz) if t > hold else prev_b[i]
+            if inside and not (alo <= a <= ahi and blo <= b <= bhi and tlo <= t <= thi):
+                inside = False
+            # Servo faces exact; push faces about the servo angle the rotor keeps (exact at
+            # it; the joint limits' own faces use 0 when the servo may go anywhere).
+            ac = a0 if rate_servo else 0.0
+            sc, cc = sin(ac), cos(ac)
+            sh, sl, ph, pl = sin(ahi), sin(alo), sin(bhi), sin(blo)
+            ch, cl, qh, ql = cos(ahi), cos(alo), cos(bhi), cos(blo)
+            # Lower thrust bound (spin-down): d . f >= T_lo along the direction nearest to
+            # layer 2's inside the angle box (a convex inner bound of ||f|| >= T_lo).
+            at = alo if a < alo else ahi if a > ahi else a
+            bt = blo if b < blo else bhi if b > bhi else b
+            cbt = cos(bt)
+            values += (0.0, -ch, -sh, 0.0, cl, sl, qh, ph * sc, -ph * cc, -ql, -pl * sc, pl * cc,
+                       -sin(bt), sin(at) * cbt, -cos(at) * cbt)
+            uppers += (0.0 if ahi < edge else _INF, 0.0 if alo > -edge else _INF,
+                       0.0 if bhi < edge else _INF, 0.0 if blo > -edge else _INF,
+                       -min(t0 - d_thrust, 0.9 * rho * thi) if t0 > d_thrust else _INF)
+            ball_uppers.append(rho * thi)
+            names = self._rate_labels[i]
+            labels += (names[0] if a0 + d_angle < shi else names[1],
+                       names[0] if a0 - d_angle > slo else names[2],
+                       names[3] if b0 + d_angle < phi else names[4],
+                       names[3] if b0 - d_angle > plo else names[5],
+                       names[6])
+            labels += [names[6] if t0 + d_thrust < tmax else names[7]] * k
+        if inside:
+            return None
+        self._rate_data = (np.array(values), np.array(uppers), np.repeat(ball_uppers, k),
+                           labels)
+        qps = problem.rate_workspaces()
+        answer, rstep = self._layer2(wq, wl, w, peak, problem, 0.0, cont, qps,
+                                     step if step != "fallback" else "exact")
+        hold_servo, hold_push = previous.servo, previous.push
+        if answer is None:  # not expected: layer 2's answer clipped to the rate boxes
+            return self._finish(w, fl, problem, hold_servo, hold_push, "rate", "fallback",
+                                None, soft, boxes)
+        return self._finish(w, self._full_f(answer[0], problem), problem, hold_servo,
+                            hold_push, "rate", rstep, self._active_rows(answer), soft, boxes)
+
+    def _write_rate_rows(self, qp: _Qp, problem: _Problem) -> None:
+        """Write this call's rate rows (``_rate_step``) into a layer-3 workspace."""
+        values, uppers, ball_uppers, labels = self._rate_data
+        rows_index, upper_index, ball_index, prefix = qp.rate_index
+        qp.rows.flat[rows_index] = values
+        qp.upper[upper_index] = uppers
+        qp.upper[ball_index] = ball_uppers
+        qp.names = prefix + labels
+
+    def _continuity(self, previous: Allocation, problem: _Problem) -> _Continuity:
+        """The continuity term 1/2 (f - f_prev)^T M (f - f_prev) about the previous commands:
+        per healthy rotor M_i = mu (d d^T + (T_s / T~)^2 (e_a e_a^T / cos^2 b + e_b e_b^T)),
+        (d, e_a, e_b) the thrust axis and the unit tangents of the servo and push motions at
+        angles (a, b), T~ = max(T, T_floor): the linearised mu (dT^2 + T_s^2 (da^2 + db^2)).
+        M is a weighting, and changing it costs a refactorisation in every QP: it is rebuilt
+        only when some rotor's previous angles moved more than _METRIC_ANGLE from those it was
+        built at, or T~ by more than _METRIC_THRUST relative. The linear term M f_prev is
+        always the current one."""
+        servo, push, thrust = (previous.servo.tolist(), previous.push.tolist(),
+                               previous.thrust.tolist())
+        floor = self._continuity_floor
+        healthy = problem.healthy
+        cache = problem.continuity
+        if cache is not None:
+            for (a0, b0, t0), i in zip(cache.at, healthy, strict=True):
+                t = thrust[i] if thrust[i] > floor[i] else floor[i]
+                if (abs(servo[i] - a0) > _METRIC_ANGLE or abs(push[i] - b0) > _METRIC_ANGLE
+                        or abs(t - t0) > _METRIC_THRUST * t0):
+                    cache = None
+                    break
+        if cache is None:
+            mu = problem.mu
+            scale = self._continuity_scale
+            sin, cos = math.sin, math.cos
+            blocks: list[float] = []
+            at = []
+            for i in healthy:
+                a, b = servo[i], push[i]
+                t = thrust[i] if thrust[i] > floor[i] else floor[i]
+                at.append((a, b, t))
+                sa, ca, sb, cb = sin(a), cos(a), sin(b), cos(b)
+                d0, d1, d2 = sb, -sa * cb, ca * cb  # thrust axis
+                e1, e2 = -ca, -sa  # servo tangent (0, e1, e2)
+                g0, g1, g2 = cb, sa * sb, -ca * sb  # push tangent
+                wb = (scale[i] / t) ** 2
+                wa = wb / (cb * cb)
+                m00 = mu * (d0 * d0 + wb * g0 * g0)
+                m01 = mu * (d0 * d1 + wb * g0 * g1)
+                m02 = mu * (d0 * d2 + wb * g0 * g2)
+                m11 = mu * (d1 * d1 + wa * e1 * e1 + wb * g1 * g1)
+                m12 = mu * (d1 * d2 + wa * e1 * e2 + wb * g1 * g2)
+                m22 = mu * (d2 * d2 + wa * e2 * e2 + wb * g2 * g2)
+                blocks += (m00, m01, m02, m01, m11, m12, m02, m12, m22)
+            m = np.zeros((3 * problem.nh, 3 * problem.nh))
+            m.flat[problem.block_index] = blocks
+            problem.metric_version += 1
+            cache = problem.continuity = _Continuity(
+                at, m, problem.h_a + m, problem.h_b + m, problem.h_c + m / _TORQUE_WEIGHT,
+                problem.metric_version)
+        f_prev = previous.f.reshape(-1)
+        cache.lin = cache.m @ (f_prev[problem.cols] if problem.failed else f_prev)
+        return cache
 
     def _finish(
         self,
@@ -832,10 +1423,15 @@ class Allocator:
         stage: str,
         qp_step: str,
         qp_active: list[tuple[int, bool, str] | None] | None = None,
+        soft_hold: bool = False,
+        boxes: list[tuple[float, float, float, float, float, float]] | None = None,
     ) -> Allocation:
         """Commands from thrust vectors fl (3n floats): atan2 (held where undefined), clipping,
         then the achieved wrench, verdict, margin and active limits. ``qp_active``: the QP's
-        active constraints (from its multipliers); None: found from the slacks."""
+        active constraints (from its multipliers); None: found from the slacks. ``soft_hold``:
+        a rotor below ``_soft_hold`` N keeps the held angles, with the thrust of f along them.
+        ``boxes``: per healthy rotor (servo lo, hi, push lo, hi, thrust lo, hi) to clip to in
+        place of the limits (layer 3)."""
         n = self.n_rotors
         hold = self.hold_thrust
         tmin = self.thrust_min
@@ -850,16 +1446,31 @@ class Allocator:
         # feasible, which (b) and (c) answers are not (but for borderline demands: see below).
         with_slack = qp_step in ("", "exact")
         slack = math.inf
-        for j, tmax, slo, shi, plo, phi in problem.fast_rotors:
+        if boxes is None:
+            rotors = problem.finish_rotors
+        else:
+            rotors = [(r[0], *box) for r, box in zip(problem.fast_rotors, boxes, strict=True)]
+        soft = self._soft_hold
+        for j, slo, shi, plo, phi, tlo, thi in rotors:
             i = j // 3
             x, y, z = fl[j], fl[j + 1], fl[j + 2]
             yz = hypot(y, z)
             t = hypot(x, yz)
-            a = atan2(-y, z) if yz > hold else servo[i]
-            b = atan2(x, yz) if t > hold else push[i]
+            if soft_hold and t < soft[i]:
+                # A nearly idle rotor: its direction is ill defined (and cheap for the QP to
+                # swing between the corners of its tilt cone): hold the angles, keep the
+                # thrust along them (the nearest such vector; changes f by at most t).
+                a, b = servo[i], push[i]
+                cb = cos(b)
+                t = x * sin(b) - y * sin(a) * cb + z * cos(a) * cb
+                if t < 0.0:
+                    t = 0.0
+            else:
+                a = atan2(-y, z) if yz > hold else servo[i]
+                b = atan2(x, yz) if t > hold else push[i]
             a = slo if a < slo else shi if a > shi else a
             b = plo if b < plo else phi if b > phi else b
-            t = tmin if t < tmin else tmax if t > tmax else t
+            t = tlo if t < tlo else thi if t > thi else t
             servo[i], push[i], thrust[i] = a, b, t
             speed[i] = sqrt(t * inv_kf)
             cb = cos(b)
@@ -1035,7 +1646,8 @@ def check_trajectory(
     *,
     failed: Iterable[int] | None = None,
 ) -> TrajectoryReport:
-    """Allocate a whole wrench trajectory in order (each answer holds the previous angles).
+    """Allocate a whole wrench trajectory in order (each call given the previous answer: its
+    angles held where undefined, the continuity term, the allocator's rate limits if set).
 
     Args:
         allocator: the allocator.
