@@ -29,6 +29,7 @@ from tiltquad.estimation import DenseScheme, LowRankScheme
 from tiltquad.model import load_model, vehicle_params
 from tiltquad.plants import PaperPlant
 from tiltquad.sim import simulate
+from tiltquad.state import Wrench
 from tiltquad.trajectories import PAPER_REFERENCE
 
 
@@ -122,20 +123,25 @@ def bench_mujoco(duration: float) -> None:
         s, previous = plant.reset(), None
         tc, ta, tp = [], [], []
         with threadpool_limits(1):
-            for _ in range(2000):
+            for _ in range(6000):
                 t0 = time.perf_counter_ns()
                 out = ctrl.update(s, PAPER_REFERENCE)
                 t1 = time.perf_counter_ns()
                 previous = allocator.allocate(out.wrench.as_vector(), previous)
+                if not previous.feasible:  # as simulate() does
+                    ctrl.applied(Wrench(previous.achieved[:3], previous.achieved[3:]))
                 cmd = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
                 t2 = time.perf_counter_ns()
                 s = plant.step(cmd)
                 tc.append(t1 - t0)
                 ta.append(t2 - t1)
                 tp.append(time.perf_counter_ns() - t2)
-        print(f"{name:6s} per step, median: controller {statistics.median(tc) / 1e3:6.1f} us, "
-              f"allocation + command {statistics.median(ta) / 1e3:5.1f} us, "
-              f"MuJoCo plant {statistics.median(tp) / 1e3:5.1f} us")
+        # Medians over t >= 3 s, past the saturated start of the paper scenario.
+        tc, ta, tp = tc[3000:], ta[3000:], tp[3000:]
+        print(f"{name:6s} per step (t = 3-6 s), median: controller "
+              f"{statistics.median(tc) / 1e3:6.1f} us, allocation + command "
+              f"{statistics.median(ta) / 1e3:5.1f} us, MuJoCo plant "
+              f"{statistics.median(tp) / 1e3:5.1f} us")
 
 
 def bench_allocation() -> None:
