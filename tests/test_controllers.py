@@ -7,7 +7,9 @@ import pytest
 
 from tiltquad import frames
 from tiltquad.control import (
-    RotationalGains, TranslationalGains, make_controller,
+    RotationalGains,
+    TranslationalGains,
+    make_controller,
 )
 from tiltquad.plants import PaperPlant
 from tiltquad.state import State, VehicleParams
@@ -101,7 +103,7 @@ def test_applied_wrench_feeds_the_filters_and_holds_the_integrals():
     plant = PaperPlant(PARAMS)
     a, b = make_controller("aftnc", PARAMS), make_controller("aftnc", PARAMS)
     s = plant.state
-    for k in range(50):
+    for _ in range(50):
         oa, ob = a.update(s, PAPER_REFERENCE), b.update(s, PAPER_REFERENCE)
         np.testing.assert_array_equal(oa.wrench.force, ob.wrench.force)
         # Telling b that exactly the demand was applied, without anti-windup, changes nothing.

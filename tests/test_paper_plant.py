@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tiltquad import frames
-from tiltquad.plants import PaperPlant, damping_force, damping_torque, true_f13, true_f2
+from tiltquad.plants import PaperPlant, damping_force, damping_torque, true_f2, true_f13
 from tiltquad.state import VehicleParams, Wrench
 from tiltquad.uncertainty import Uncertainty
 

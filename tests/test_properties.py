@@ -13,8 +13,14 @@ from hypothesis import strategies as st
 
 from tiltquad import frames
 from tiltquad.allocation import Allocator
-from tiltquad.faults import Gust, RotorFailure, StuckJoint, parse_gust, parse_rotor_failure, \
-    parse_stuck_joint
+from tiltquad.faults import (
+    Gust,
+    RotorFailure,
+    StuckJoint,
+    parse_gust,
+    parse_rotor_failure,
+    parse_stuck_joint,
+)
 from tiltquad.model import load_model
 from tiltquad.mujoco_plant import ActuatorCommand, MujocoPlant
 from tiltquad.sim import SINGULARITY_MARGIN

@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 
 from tiltquad.control.common import (
-    ROTATIONAL_INPUTS, rotational_bank, rotational_networks, translational_network,
+    ROTATIONAL_INPUTS,
+    rotational_bank,
+    rotational_networks,
+    translational_network,
 )
 from tiltquad.rbf import RBFNetwork
 

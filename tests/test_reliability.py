@@ -7,8 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -22,8 +22,15 @@ from tiltquad import cli
 from tiltquad.allocation import Allocator
 from tiltquad.control import make_controller
 from tiltquad.faults import (
-    FaultSchedule, Gust, RotorFailure, SensorNoise, StuckJoint, parse_gust, parse_rotor_failure,
-    parse_sensor_noise, parse_stuck_joint,
+    FaultSchedule,
+    Gust,
+    RotorFailure,
+    SensorNoise,
+    StuckJoint,
+    parse_gust,
+    parse_rotor_failure,
+    parse_sensor_noise,
+    parse_stuck_joint,
 )
 from tiltquad.model import load_model, vehicle_params
 from tiltquad.mujoco_plant import MujocoPlant, NonFiniteCommandError

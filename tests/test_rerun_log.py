@@ -50,7 +50,6 @@ def aftnc_log(model) -> FlightLog:
 
 def with_mujoco_fields(log: FlightLog) -> FlightLog:
     """A copy of ``log`` with synthetic MuJoCo-only fields and events."""
-    n = log.t.size
     t = log.t[:, None]
     k = np.arange(4)
     out = dataclasses.replace(log, events=list(log.events), extra=dict(log.extra))

@@ -1434,7 +1434,6 @@ class Allocator:
         place of the limits (layer 3)."""
         n = self.n_rotors
         hold = self.hold_thrust
-        tmin = self.thrust_min
         inv_kf = self._inv_kf
         hypot, atan2, sin, cos, sqrt = math.hypot, math.atan2, math.sin, math.cos, math.sqrt
         servo = hold_servo.tolist()

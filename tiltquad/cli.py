@@ -35,7 +35,11 @@ from typing import Any
 from .control import CONTROLLERS, make_controller
 from .control.gains import RotationalGains, TranslationalGains
 from .faults import (
-    FaultSchedule, parse_gust, parse_rotor_failure, parse_sensor_noise, parse_stuck_joint,
+    FaultSchedule,
+    parse_gust,
+    parse_rotor_failure,
+    parse_sensor_noise,
+    parse_stuck_joint,
 )
 from .io import check_folder as _check_folder
 from .io import check_writable as _check_writable
@@ -85,7 +89,8 @@ def _seconds(flag: str):
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number of seconds, got {text!r}")
+            raise argparse.ArgumentTypeError(
+                f"{flag} must be a number of seconds, got {text!r}") from None
         if not (math.isfinite(value) and value > 0):
             raise argparse.ArgumentTypeError(f"{flag} must be > 0 s, got {text}")
         return value
@@ -100,7 +105,8 @@ def _seed(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"--seed must be a non-negative integer, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer, got {text}")
     return value
@@ -110,7 +116,7 @@ def _finite(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
     return value
@@ -483,7 +489,11 @@ def cmd_allocate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .allocation import (
-        Allocator, check_trajectory, format_report, paper_reference_wrenches, to_json,
+        Allocator,
+        check_trajectory,
+        format_report,
+        paper_reference_wrenches,
+        to_json,
     )
     from .model import load_model
 

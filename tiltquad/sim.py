@@ -27,7 +27,7 @@ from threadpoolctl import threadpool_limits
 from . import frames
 from .control import SixDofController
 from .faults import NOISE_STREAM, FaultSchedule, Gust, RotorFailure, SensorNoise, StuckJoint
-from .plants import Plant, true_f13, true_f2
+from .plants import Plant, true_f2, true_f13
 from .state import State, Wrench
 from .trajectories import PAPER_REFERENCE, Reference
 
