@@ -6,14 +6,13 @@ closed-form responses of the second-order servo and first-order rotor models.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import itertools
-from collections.abc import Iterator
 
 import mujoco
 import numpy as np
 import pytest
+from helpers import mujoco_warnings
 
 from tiltquad.model import (
     MODEL_DIR,
@@ -36,18 +35,6 @@ VARIANTS = {
     "scene": {"scene": True},
     "scene-massless": {"scene": True, "massless_tilt": True},
 }
-
-
-@contextlib.contextmanager
-def mujoco_warnings() -> Iterator[list[str]]:
-    """Collect every message MuJoCo sends to mju_warning while the block runs."""
-    messages: list[str] = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(messages.append)
-    try:
-        yield messages
-    finally:
-        mujoco.set_mju_user_warning(previous)
 
 
 @pytest.fixture(scope="module", params=list(VARIANTS), ids=list(VARIANTS))

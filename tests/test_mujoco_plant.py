@@ -7,13 +7,12 @@ differences of the attitude.
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Iterator
 
 import mujoco
 import numpy as np
 import pytest
+from helpers import mujoco_warnings
 
 from tiltquad import frames
 from tiltquad.model import MODEL_DIR, load_model
@@ -31,18 +30,6 @@ ACCEPT_XI = 1e-3  # m
 TIGHT_ETA = 2e-5  # rad
 TIGHT_XI = 1e-4  # m
 CROSS_CHECK_S = 2.0
-
-
-@contextlib.contextmanager
-def mujoco_warnings() -> Iterator[list[str]]:
-    """Collect MuJoCo's warning messages (instead of stdout and MUJOCO_LOG.TXT)."""
-    messages: list[str] = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(messages.append)
-    try:
-        yield messages
-    finally:
-        mujoco.set_mju_user_warning(previous)
 
 
 @pytest.fixture(scope="module")
