@@ -1,6 +1,6 @@
-"""Pieces shared by the AFTNC (Sect. 3.3-3.4) and ANC (49)-(50) controllers: the signed power
-sig^k, the backstepping virtual controls (19), (42) and their exact time derivatives, the RBF
-layouts of S11, S12, S13 (rotational) and S2 (translational), and the result objects.
+"""Pieces shared by the AFTNC (Sect. 3.3-3.4) and ANC (49)-(50) controllers: the RBF layouts
+of S11, S12, S13 (rotational) and S2 (translational), the floor of the signed-power
+derivative, and the result objects (the virtual controls and sig^k are in `control.base`).
 
 Virtual-control derivatives (Open point 4): alpha_dot is computed exactly from the measured
 rates and the reference's analytic second derivative,
@@ -86,11 +86,6 @@ def translational_network(nodes: int, seed: int = 0) -> RBFNetwork:
     s = np.random.SeedSequence(seed).spawn(4)[3]
     lo, hi = _box(_VV, _ALPHA2_DOT, repeat=(3, 3))
     return RBFNetwork.halton(nodes, lo, hi, seed=np.random.default_rng(s))
-
-
-def sig(x: np.ndarray, k: float) -> np.ndarray:
-    """Signed power sig^k(x) = |x|^k sgn(x), element-wise."""
-    return np.abs(x) ** k * np.sign(x)
 
 
 @dataclass(frozen=True)
