@@ -363,6 +363,8 @@ def fly(setup: FlightSetup) -> FlightLog:
     last = [0]
 
     def progress(k: int) -> None:
+        if _TERMINATE_REQUESTED[0]:
+            raise _Terminated()
         if bar is not None:
             bar.update(k - last[0])
             last[0] = k
@@ -561,7 +563,14 @@ class _Terminated(Exception):
     pass
 
 
+#: Set by SIGTERM. The exception the handler raises can be swallowed when the signal lands
+#: inside library code that catches exceptions (numba compiling a kernel on first use), so
+#: the flight's progress callback checks the flag too.
+_TERMINATE_REQUESTED = [False]
+
+
 def _on_sigterm(signum: int, frame: Any) -> None:  # unwind, so temporary files are removed
+    _TERMINATE_REQUESTED[0] = True
     raise _Terminated()
 
 
@@ -589,6 +598,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `tiltquad` console script; returns the exit code (module
     docstring). Set TILTQUAD_TRACEBACK=1 to see the traceback of an unexpected error."""
     in_main_thread = threading.current_thread() is threading.main_thread()
+    _TERMINATE_REQUESTED[0] = False
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
     try:
         args = build_parser().parse_args(
