@@ -609,13 +609,7 @@ class _Qp:
             self.model.update(H=h, f=q)
         elif q is not None:
             self.model.update(f=q)
-        x, fval, exitflag, info = self.model.solve()
-        if exitflag != 1:
-            return None
-        xl = x.tolist()
-        if not math.isfinite(sum(xl)):
-            return None
-        return xl, info["lam"], self, fval
+        return self._run()
 
     def solve_all(
         self, q: np.ndarray, e: np.ndarray | None, h: np.ndarray

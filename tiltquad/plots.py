@@ -24,6 +24,20 @@ def _label(log: FlightLog) -> str:
     return log.controller.upper()
 
 
+def _finish_axes(fig, axes, names, unit, title, path: Path, *, legend_cols: int,
+                 legend_size: int) -> None:
+    """Labels, grid, legend and title of a three-axis figure, then save it (PNG) and close."""
+    for ax, name in zip(axes, names):
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=legend_size, ncol=legend_cols)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    save_with(path, lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
 def _three_axes(logs, value, reference, names, unit, title, path: Path, ref_label: str) -> None:
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     for i, ax in enumerate(axes):
@@ -34,14 +48,7 @@ def _three_axes(logs, value, reference, names, unit, title, path: Path, ref_labe
                 first = False
             style = _STYLE.get(log.controller, {})
             ax.plot(log.t, value(log)[:, i], lw=1.2, label=_label(log), **style)
-        ax.set_ylabel(f"{names[i]} [{unit}]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    save_with(path, lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    _finish_axes(fig, axes, names, unit, title, path, legend_cols=3, legend_size=8)
 
 
 def _estimate(logs, hat, true, names, unit, title, path: Path) -> None:
@@ -53,14 +60,7 @@ def _estimate(logs, hat, true, names, unit, title, path: Path) -> None:
                     color=style.get("color", "k"), ls=":", label=f"true ({_label(log)})")
             ax.plot(log.t, getattr(log, hat)[:, i], lw=1.2, label=f"estimate ({_label(log)})",
                     **style)
-        ax.set_ylabel(f"{names[i]} [{unit}]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    save_with(path, lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    _finish_axes(fig, axes, names, unit, title, path, legend_cols=2, legend_size=7)
 
 
 def _norm(logs, field: str, ylabel: str, title: str, path: Path) -> None:
