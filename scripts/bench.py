@@ -7,7 +7,9 @@
 * estimator: per-step cost of the rotational estimation scheme (P1 is 1536 x 1536), fast
   (low-rank) against dense, replaying the same recorded inputs from a real flight.
 * mujoco: the 20 s flight in MuJoCo through the allocator, AFTNC and ANC, including writing
-  the Rerun log; per-step split of controller, allocation and plant.
+  the Rerun log, with the compiled flight chunks (the default) and with every step in Python;
+  the per-step cost inside the chunks; the per-step split of controller, allocation and plant
+  called one by one from Python.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
 
@@ -98,7 +100,25 @@ def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
     print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x")
 
 
-def bench_mujoco(duration: float) -> None:
+def _chunk_timer():
+    """Wrap tiltquad._flight.fly_chunk to total its time and the steps it flew; returns the
+    totals dict (cleared by the caller) and a function that removes the wrapper."""
+    from tiltquad import _flight
+
+    inner, totals = _flight.fly_chunk, {"ns": 0, "steps": 0}
+
+    def timed(k0, kend, *args):
+        t0 = time.perf_counter_ns()
+        value = inner(k0, kend, *args)
+        totals["ns"] += time.perf_counter_ns() - t0
+        totals["steps"] += int(args[-1][1]) - k0
+        return value
+
+    _flight.fly_chunk = timed
+    return totals, lambda: setattr(_flight, "fly_chunk", inner)
+
+
+def bench_mujoco(duration: float, repeats: int = 3) -> None:
     import tempfile
     from pathlib import Path
 
@@ -106,19 +126,36 @@ def bench_mujoco(duration: float) -> None:
     from tiltquad.mujoco_plant import ActuatorCommand, MujocoPlant
     from tiltquad.rerun_log import write_rrd
 
-    print(f"== MuJoCo plant through the allocator, {duration:g} s flight, with the Rerun log ==")
+    print(f"== MuJoCo plant through the allocator, {duration:g} s flight, with the Rerun log "
+          f"(median of {repeats} runs; 'python': every step in Python, compiled=False) ==")
     plant = MujocoPlant()
     allocator = Allocator(plant.model)
+    totals, unwrap = _chunk_timer()
     with tempfile.TemporaryDirectory() as tmp:
         for name in ("aftnc", "anc"):
-            start = time.perf_counter()
-            log = simulate(plant, make_controller(name, plant.params), duration,
-                           allocator=allocator, plant_name="mujoco")
-            write_rrd(log, Path(tmp) / f"{name}.rrd", geometry=plant.geometry)
-            wall = time.perf_counter() - start
-            print(f"{name:6s} wall {wall:6.2f} s   {log.duration_s / wall:5.2f}x real time "
-                  f"(flight {log.wall_s:.2f} s + log {wall - log.wall_s:.2f} s)   "
-                  f"status {log.status}")
+            walls = {}
+            for compiled in (True, False):
+                runs = []
+                for _ in range(repeats if compiled else 1):
+                    totals.update(ns=0, steps=0)
+                    start = time.perf_counter()
+                    log = simulate(plant, make_controller(name, plant.params), duration,
+                                   allocator=allocator, plant_name="mujoco", compiled=compiled)
+                    write_rrd(log, Path(tmp) / f"{name}.rrd", geometry=plant.geometry)
+                    runs.append((time.perf_counter() - start, log.wall_s, dict(totals)))
+                wall, flight, chunk = sorted(runs)[len(runs) // 2]
+                walls[compiled] = wall
+                label = "chunks" if compiled else "python"
+                print(f"{name:6s} {label:6s} wall {wall:6.2f} s   "
+                      f"{log.duration_s / wall:5.2f}x real time (flight {flight:.2f} s + log "
+                      f"{wall - flight:.2f} s)   status {log.status}")
+                if compiled and chunk["steps"]:
+                    print(f"{'':13s} {chunk['steps']} of {log.t.size} steps in chunks, "
+                          f"{chunk['ns'] / chunk['steps'] / 1e3:.1f} us/step there; the other "
+                          f"{log.t.size - chunk['steps']} in Python: "
+                          f"{flight - chunk['ns'] / 1e9:.2f} s")
+            print(f"{name:6s} python / chunks: {walls[False] / walls[True]:.2f}x")
+    unwrap()
     for name in ("aftnc", "anc"):
         ctrl = make_controller(name, plant.params)
         s, previous = plant.reset(), None
@@ -139,7 +176,7 @@ def bench_mujoco(duration: float) -> None:
                 tp.append(time.perf_counter_ns() - t2)
         # Medians over t >= 3 s, past the saturated start of the paper scenario.
         tc, ta, tp = tc[3000:], ta[3000:], tp[3000:]
-        print(f"{name:6s} per step (t = 3-6 s), median: controller "
+        print(f"{name:6s} called one by one from Python, per step (t = 3-6 s), median: controller "
               f"{statistics.median(tc) / 1e3:6.1f} us, allocation + command "
               f"{statistics.median(ta) / 1e3:5.1f} us, MuJoCo plant "
               f"{statistics.median(tp) / 1e3:5.1f} us")

@@ -745,21 +745,50 @@ class MujocoPlant:
             raise TypeError(
                 f"command must be an ActuatorCommand or a Wrench, got {type(command).__name__}"
             )
+        return self._finish_step(0)
+
+    def _finish_step(self, first: int) -> State:
+        """Physics steps ``first`` ... n_substeps - 1 of the control period (the commands are
+        written), then the new state. `tiltquad._flight` resumes a step here."""
         m, d, w, out = self.model, self.data, self._work, self._out
         qpos, qvel, xfrc = self._qpos_free, self._qvel_free, self._xfrc
         inertia, count = self._core_inertia_view, self._warning_count
         before, after, mj_step = kern.before_step, kern.after_step, mujoco.mj_step
-        for _ in range(self.n_substeps):
+        for _ in range(first, self.n_substeps):
             if before(qpos, qvel, xfrc, inertia, w) != self._collide:
                 self._set_collide(not self._collide)
             mj_step(m, d)
             status = after(qpos, qvel, count, w, out)
             if status:
-                # MuJoCo resets the data (time 0) on a bad qpos/qvel/qacc; with autoreset
-                # disabled the state goes non-finite instead.
-                self._fail(w[kern.STEPS] * self.timestep, strict=status == kern.NEW_WARNING)
+                self._fail_step(status)
         self._steps += 1
         return _make_state(self._steps * self.dt, out.copy())
+
+    def _fail_step(self, status: int) -> None:
+        """Raise `PhysicsError` for an `after_step` status (kern.DIVERGED_STATUS or
+        kern.NEW_WARNING) of the physics step just taken."""
+        # MuJoCo resets the data (time 0) on a bad qpos/qvel/qacc; with autoreset disabled
+        # the state goes non-finite instead.
+        self._fail(self._work[kern.STEPS] * self.timestep, strict=status == kern.NEW_WARNING)
+
+    def _state_from(self, values: np.ndarray) -> State:
+        """The `State` at the current time from 15 state values (a copy)."""
+        return _make_state(self._steps * self.dt, values.copy())
+
+    def _compiled_args(self, mj_step: int | None) -> tuple:
+        """The plant's part of `tiltquad._flight.fly_chunk`'s arguments: the MuJoCo views
+        it reads and writes, the ``work`` vector, ``mj_step``'s address and the addresses of
+        ``model`` and ``data``."""
+        d = self.data
+        index = np.int64
+        return (d.qpos, d.act, self._root_qposadr + 3,
+                np.asarray(self.geometry.servo_qposadr, dtype=index),
+                np.asarray(self.geometry.push_qposadr, dtype=index),
+                np.asarray(self.model.actuator_actadr[self.geometry.thrust_actuator_id],
+                           dtype=index),
+                self._ctrl, self._rotor, float(self._kf), mj_step, self.model._address,
+                d._address, int(self.n_substeps), self._qpos_free, self._qvel_free, self._xfrc,
+                self._core_inertia_view, self._work, self._warning_count)
 
     # ----------------------------------------------------------------------------------------
     # The applied forces (damping, ideal wrench) and the inertia

@@ -24,7 +24,7 @@ from typing import Any, Callable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import _record, frames
+from . import _flight, _record, frames
 from .control import SixDofController
 from .faults import NOISE_STREAM, FaultSchedule, Gust, RotorFailure, SensorNoise, StuckJoint
 from .plants import Plant, true_f2, true_f13
@@ -144,6 +144,7 @@ def simulate(
     progress: Callable[[int], None] | None = None,
     faults: FaultSchedule | None = None,
     log_window: float | None = None,
+    compiled: bool = True,
 ) -> FlightLog:
     """Fly ``controller`` on ``plant`` for ``duration`` s along ``reference``.
 
@@ -159,6 +160,10 @@ def simulate(
         log_window: keep only the last ``log_window`` s of rows (a ring buffer; memory bounded
             whatever the duration); ``FlightLog.stats`` still covers every row flown. None
             (default) keeps every row.
+        compiled: run the steps that need nothing but the control law, the allocator's fast
+            path and the physics as compiled chunks (`tiltquad._flight`; MuJoCo flights
+            through an allocator). False runs every step in Python: the same flight to the
+            bit, several times slower (for checks).
 
     Returns:
         A `FlightLog` whose status says how the run ended (module docstring).
@@ -226,24 +231,65 @@ def simulate(
     status, message, k, j, base = "completed", "", 0, 0, 0
     previous, saturated, changes, failed = None, False, 0, None
     floor = getattr(allocator, "lift_floor", None) is not None  # it needs the up axis
+    chunks = None
+    if compiled and allocator is not None and noise is None:
+        chunks = _flight.Chunks.build(plant, controller, allocator, reference, columns, has_p,
+                                      pitch_limit, RUNAWAY_ERROR, log)
+    resume: tuple[int, int, float] | None = None
     with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
-        for k in range(n):
+        k = 0
+        while True:
+            if (chunks is not None and not saturated and failed is None and k < next_event
+                    and k < steps and not (has_p and k % EXCITATION_EVERY == 0)
+                    and chunks.usable()):
+                # Steps up to the next one this loop handles itself, compiled (_flight).
+                kend = min(next_event, steps, (k // 1000 + 1) * 1000,
+                           (k // EXCITATION_EVERY + 1) * EXCITATION_EVERY if has_p else steps)
+                info, value, new_state, previous = chunks.run(k, kend, base, state, previous)
+                if progress is not None and info[1] > k and info[1] % 1000 == 0:
+                    progress(info[1])
+                k = info[1]
+                if new_state is not None:
+                    state = new_state
+                if info[0] == _flight.DONE:
+                    continue
+                resume = (info[0], info[2], value if info[0] == _flight.RECORDED else info[3])
             if k == next_event:  # a fault starts or ends, or the ring buffer wraps
                 next_event = timeline.fire(k, state.t)
                 base, failed = timeline.base, timeline.failed
             j = k - base
             seen = state if noise is None else noise(state)
-            out = controller.update(seen, reference)
-            code, value = record(
-                j, state.xi, state.xi_dot, state.eta, state.eta_dot, seen.xi, seen.eta,
-                rot_out, tra_out, *columns, has_p, pitch_limit,
-                RUNAWAY_ERROR)
-            if has_p and k % EXCITATION_EVERY == 0:
-                je = (k // EXCITATION_EVERY) % ne
-                e1, e2 = rot.excitation(), tra.excitation()
-                log.exc_t[je] = state.t
-                log.p1_lambda_min[je], log.p1_rank[je] = e1.lambda_min, e1.rank
-                log.p2_lambda_min[je], log.p2_rank[je] = e2.lambda_min, e2.rank
+            if resume is not None and resume[0] != _flight.RECORDED:
+                # A chunk did this step up to a physics step: finish it (or report its failure).
+                try:
+                    if resume[0] == _flight.IN_PLANT:
+                        state = plant._finish_step(resume[1])
+                    else:
+                        plant._fail_step(int(resume[2]))
+                except (RuntimeError, refused) as exc:  # PhysicsError
+                    status, message = "diverged", str(exc)
+                    break
+                resume = None
+                if progress is not None and (k + 1) % 1000 == 0:
+                    progress(k + 1)
+                k += 1
+                continue
+            if resume is None:
+                out = controller.update(seen, reference)
+                code, value = record(
+                    j, state.xi, state.xi_dot, state.eta, state.eta_dot, seen.xi, seen.eta,
+                    rot_out, tra_out, *columns, has_p, pitch_limit,
+                    RUNAWAY_ERROR)
+                if has_p and k % EXCITATION_EVERY == 0:
+                    je = (k // EXCITATION_EVERY) % ne
+                    e1, e2 = rot.excitation(), tra.excitation()
+                    log.exc_t[je] = state.t
+                    log.p1_lambda_min[je], log.p1_rank[je] = e1.lambda_min, e1.rank
+                    log.p2_lambda_min[je], log.p2_rank[je] = e2.lambda_min, e2.rank
+            else:  # a chunk did this step's controller and log row (never an excitation step)
+                out = controller.last_output()
+                code, value = resume[1], resume[2]
+                resume = None
             status, message = ("completed", "") if code == _record.OK else _stop(code, value,
                                                                                  state.t)
             command: Any = out.wrench
@@ -292,6 +338,7 @@ def simulate(
                 break
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1)
+            k += 1
     log.wall_s = time.perf_counter() - start
     timeline.stats.fold(log, j + 1)
     _finish_rows(log, k, j, base, size, dt)

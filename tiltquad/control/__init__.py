@@ -60,6 +60,11 @@ class SixDofController:
         )
         return ControlOutput(Wrench(tra.command, rot.command), rot, tra)
 
+    def last_output(self) -> ControlOutput:
+        """The last step's output again, as `update` returned it (fresh arrays)."""
+        rot, tra = self.rotational._output(), self.translational._output()
+        return ControlOutput(Wrench(tra.command, rot.command), rot, tra)
+
     def applied(self, wrench: Wrench, *, anti_windup: bool = True) -> None:
         """Tell the controller the body wrench actually applied over the coming step, when
         allocation limits cut the demand: AFTNC's filters then see the applied input, and
