@@ -6,3 +6,7 @@ nonlinearities", Neural Computing and Applications 33 (2021) 15987-16004.
 """
 
 __version__ = "0.1.0"
+
+from . import _numba_cache
+
+_numba_cache.refresh()

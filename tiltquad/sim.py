@@ -12,6 +12,11 @@ Faults (`tiltquad.faults.FaultSchedule`, ``simulate(..., faults=...)``) act from
 control step at or after their time and are logged as WARN events. Long flights can keep only
 the last ``log_window`` seconds of rows (a ring buffer) with running statistics of the whole
 flight in ``FlightLog.stats``, so memory does not grow with the flight's length.
+
+Speed: in a MuJoCo flight through an allocator, the steps that need nothing but the control
+law, the allocator's pseudo-inverse layer and the physics run as compiled chunks of many steps
+(`tiltquad._flight`); every other step runs here, in Python. Both give the same flight to the
+bit (``compiled=False`` runs every step here).
 """
 
 from __future__ import annotations
