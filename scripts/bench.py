@@ -37,11 +37,18 @@ from tiltquad.trajectories import PAPER_REFERENCE
 
 def bench_paper(duration: float) -> None:
     params = vehicle_params(load_model())
-    print(f"== paper plant, {duration:g} s flight (wall time, one run each) ==")
+    print(f"== paper plant, {duration:g} s flight (wall time, one run each; 'python': every "
+          "step in Python, compiled=False) ==")
     for name in ("aftnc", "anc"):
-        log = simulate(PaperPlant(params), make_controller(name, params), duration)
-        print(f"{name:6s} wall {log.wall_s:6.2f} s   {duration / log.wall_s:5.2f}x real time   "
-              f"{log.wall_s / (log.t.size) * 1e6:6.0f} us/step   status {log.status}")
+        walls = {}
+        for compiled in (True, False):
+            log = simulate(PaperPlant(params), make_controller(name, params), duration,
+                           compiled=compiled)
+            walls[compiled] = log.wall_s
+            print(f"{name:6s} {'chunks' if compiled else 'python':6s} wall {log.wall_s:6.2f} s"
+                  f"   {duration / log.wall_s:5.2f}x real time   "
+                  f"{log.wall_s / (log.t.size) * 1e6:6.0f} us/step   status {log.status}")
+        print(f"{name:6s} python / chunks: {walls[False] / walls[True]:.2f}x")
     # Per-step split: controller and plant, median over a 2 s flight.
     plant, ctrl = PaperPlant(params), make_controller("aftnc", params)
     s = plant.state

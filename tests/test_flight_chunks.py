@@ -9,7 +9,9 @@ from tiltquad import _plant_kernels as kern
 from tiltquad.allocation import Allocator
 from tiltquad.control import make_controller
 from tiltquad.faults import FaultSchedule, Gust, RotorFailure
+from tiltquad.model import load_model, vehicle_params
 from tiltquad.mujoco_plant import MujocoPlant
+from tiltquad.plants import PaperPlant
 from tiltquad.sim import simulate
 from tiltquad.trajectories import PAPER_REFERENCE, Constant, Cosine, Reference
 
@@ -75,6 +77,18 @@ def test_chunks_fly_the_python_flight(name, chunk_calls):
     assert 0 < a.stats["saturated_steps"] < 2000 and recorded > 0
     python_steps = a.t.size - done
     assert python_steps <= a.stats["saturated_steps"] + recorded + a.t.size // 100 + 1
+
+
+@pytest.mark.parametrize("name", ["aftnc", "anc"])
+def test_chunks_fly_the_python_flight_on_the_paper_plant(name, chunk_calls):
+    params = vehicle_params(load_model())
+    logs = [simulate(PaperPlant(params), make_controller(name, params), 1.5, log_window=0.4,
+                     compiled=compiled) for compiled in (True, False)]
+    _assert_same(*logs)
+    assert logs[0].status == "completed"
+    done = sum(stop - k0 for k0, _, _, stop in chunk_calls)
+    # Every step but the last, the ring wraps (every 400) and, for AFTNC, the P samples.
+    assert done == 1500 - 3 - (15 - 3 if name == "aftnc" else 0)
 
 
 def test_chunks_keep_faults_and_the_ring_buffer(chunk_calls):

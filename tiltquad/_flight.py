@@ -6,7 +6,8 @@ compiled (`tiltquad.control._fused`, `tiltquad._kernels.alloc_pinv`, `tiltquad._
 those calls: the reference samples, the result tuples, the `Allocation` and `ActuatorCommand`
 objects, the plant's method calls. `fly_chunk` runs the same calls in the same order from
 compiled code, MuJoCo's ``mj_step`` included (called through its C entry point, see
-`mj_step_address`), so a chunk of steps costs what its arithmetic costs.
+`mj_step_address`), so a chunk of steps costs what its arithmetic costs. It flies the paper
+plant (`tiltquad.plants.PaperPlant`, its compiled RK4 step) the same way.
 
 What a chunk does, per control step k (the body of `simulate`'s loop, no equation of its own):
 the reference samples at t = k dt (`tiltquad.trajectories.Cosine` or ``Constant``), the
@@ -14,7 +15,7 @@ rotational and translational controller steps (AFTNC or ANC, the fused kernels),
 and the exit checks (`tiltquad._record.record_step`), the allocator's layer 1 (the
 pseudo-inverse answer accepted inside the exact limits), the actuator commands into
 ``data.ctrl``, the MuJoCo-only log columns, and the plant's physics steps with their applied
-forces and checks.
+forces and checks (on the paper plant: the wrench held over its RK4 step).
 
 It stops and hands the step back to Python (which finishes it with the ordinary code and the
 same arithmetic) whenever the step needs anything else: an exit code from the log row, a
@@ -145,31 +146,86 @@ def _sample(kind, params, t, rows):
 
 
 @njit(cache=True)
+def _mujoco_step(k, j, sv, rot_out, tra_out, info, fast_matrix, fast_rotors, nf, hold_thrust,
+                 tmin, inv_kf, step_check, accept_angle, accept_thrust, cap, prev, prev_big,
+                 cur, big, scal, w, a_margin, a_feasible, a_residual, a_speed, l_quat, l_servo,
+                 l_push, l_thrust, qpos, act, quat_adr, servo_adr, push_adr, thrust_adr, ctrl,
+                 rotor, kf, fn, m_addr, d_addr, n_sub, qpos_free, qvel_free, xfrc, inertia,
+                 work, warnings):
+    """The rest of MuJoCo control step k after the log row: the allocator's layer 1, the
+    commands, the MuJoCo log columns of row j, the physics steps (new state into sv).
+    Returns 0, or the reason to stop (info[2], info[3] set)."""
+    n = prev.shape[0] // 4
+    # The allocator's layer 1 (Allocator.allocate), for a demand within its cap.
+    peak = 0.0
+    for i in range(3):
+        w[i] = tra_out[_fused.OUT_CMD + i]
+        w[3 + i] = rot_out[_fused.OUT_CMD + i]
+    for i in range(6):
+        peak = max(peak, abs(w[i]))
+    if not peak <= cap:
+        info[2] = _record.OK
+        return RECORDED
+    check = step_check and scal[0] != 0.0
+    held, margin = _kernels.alloc_pinv(
+        w, fast_matrix, fast_rotors, nf, prev[2 * n:3 * n], prev[3 * n:], hold_thrust, tmin,
+        inv_kf, check, accept_angle, accept_thrust, prev[:n], big, cur)
+    if held != 0:  # the QPs or the general path: Python
+        info[2] = _record.OK
+        return RECORDED
+    speed = cur[n:2 * n]
+    if kern.set_controls(ctrl, cur[2 * n:3 * n], cur[3 * n:], speed, rotor, kf) != 0:
+        info[2] = _record.OK  # not expected: Python names the bad value
+        return RECORDED
+    prev[:] = cur
+    prev_big[:] = big
+    scal[0], scal[1] = 1.0, margin
+    scal[2:8] = w
+    a_margin[j] = margin
+    a_feasible[j] = True
+    for i in range(6):
+        a_residual[j, i] = big[nf + 6 + i]
+    for i in range(4):
+        l_quat[j, i] = qpos[quat_adr + i]
+    for i in range(n):
+        l_servo[j, i] = qpos[servo_adr[i]]
+        l_push[j, i] = qpos[push_adr[i]]
+        l_thrust[j, i] = act[thrust_adr[i]]
+        a_speed[j, i] = speed[i]
+    # The plant's control period: n_sub physics steps (MujocoPlant.step).
+    for s in range(n_sub):
+        if kern.before_step(qpos_free, qvel_free, xfrc, inertia, work) != 0:
+            info[2] = s  # contact detection needed: Python switches it on
+            return IN_PLANT
+        _call_step(fn, m_addr, d_addr)
+        status = kern.after_step(qpos_free, qvel_free, warnings, work, sv)
+        if status != kern.OK:
+            info[2], info[3] = s, status
+            return PLANT_FAILED
+    return 0
+
+
+@njit(cache=True)
 def fly_chunk(k0, kend, base, dt, sv, ref_kind, ref_params, rot_a, rot_n, tra_a, tra_n,
-              rot_out, tra_out, cols, has_p, pitch_limit, runaway, fast_matrix, fast_rotors, nf,
-              hold_thrust, tmin, inv_kf, step_check, accept_angle, accept_thrust, cap, prev,
-              prev_big, cur, big, scal, a_margin, a_feasible, a_residual, a_speed, l_quat, l_servo,
-              l_push, l_thrust, qpos, act, quat_adr, servo_adr, push_adr, thrust_adr, ctrl,
-              rotor, kf, fn, m_addr, d_addr, n_sub, qpos_free, qvel_free, xfrc, inertia, work,
-              warnings, info):
+              rot_out, tra_out, cols, has_p, pitch_limit, runaway, mujoco, paper, info):
     """Control steps k0 ... kend - 1 of `tiltquad.sim.simulate` (module docstring); returns
     the value of the exit check at a RECORDED stop (0.0 otherwise) and writes
     info = [reason, k, code or physics step, after_step status].
 
     sv (15,): the state of step k0 on entry (xi, xi_dot, eta, eta_dot, omega_b), of the step
-    it stopped at on return. rot_a / rot_n: the AFTNC / ANC rotational step's arguments (the
-    other None), tra_a / tra_n likewise. cols: `record_step`'s 17 log columns. prev (4 n),
-    prev_big: the last allocation's [thrust; speed; servo; push] and `alloc_pinv` vector,
-    cur and big: `alloc_pinv`'s scratch; scal = [a previous allocation exists (0/1), its
-    margin, its demand (6)].
-    Row j = k - base of every log column. The remaining arguments are the plant's arrays and
-    addresses (`tiltquad.mujoco_plant.MujocoPlant`): the MuJoCo views, the ``work`` vector of
-    `tiltquad._plant_kernels`, and ``mj_step`` at ``fn`` with model and data at m_addr,
-    d_addr.
+    it stopped at on return (the paper plant: its first 12 entries are the plant's x, stepped
+    in place). rot_a / rot_n: the AFTNC / ANC rotational step's arguments (the other None),
+    tra_a / tra_n likewise. cols: `record_step`'s 17 log columns; row j = k - base.
+
+    mujoco: None, or for a `MujocoPlant` through an `Allocator` the arguments of
+    `_mujoco_step` after ``info``: the allocator's fast path (prev (4 n), prev_big: the last
+    allocation's [thrust; speed; servo; push] and `alloc_pinv` vector; cur, big: scratch;
+    scal = [a previous allocation exists (0/1), its margin, its demand (6)]; w: scratch),
+    the allocation and MuJoCo log columns, and the plant's MuJoCo views, ``work`` vector
+    (`tiltquad._plant_kernels`) and addresses (``mj_step``, model, data). paper: None, or
+    for a `tiltquad.plants.PaperPlant` (h, substeps, its `_kernels.paper_rk4` constants).
     """
-    n = prev.shape[0] // 4
     ref = np.empty((2, 3, 3))
-    w = np.empty(6)
     for k in range(k0, kend):
         j = k - base
         t = k * dt
@@ -190,52 +246,15 @@ def fly_chunk(k0, kend, base, dt, sv, ref_kind, ref_params, rot_a, rot_n, tra_a,
         if code != _record.OK:
             info[0], info[2] = RECORDED, code
             return value
-        # The allocator's layer 1 (Allocator.allocate), for a demand within its cap.
-        peak = 0.0
-        for i in range(3):
-            w[i] = tra_out[_fused.OUT_CMD + i]
-            w[3 + i] = rot_out[_fused.OUT_CMD + i]
-        for i in range(6):
-            peak = max(peak, abs(w[i]))
-        if not peak <= cap:
-            info[0], info[2] = RECORDED, _record.OK
-            return 0.0
-        check = step_check and scal[0] != 0.0
-        held, margin = _kernels.alloc_pinv(
-            w, fast_matrix, fast_rotors, nf, prev[2 * n:3 * n], prev[3 * n:], hold_thrust,
-            tmin, inv_kf, check, accept_angle, accept_thrust, prev[:n], big, cur)
-        if held != 0:  # the QPs or the general path: Python
-            info[0], info[2] = RECORDED, _record.OK
-            return 0.0
-        speed = cur[n:2 * n]
-        if kern.set_controls(ctrl, cur[2 * n:3 * n], cur[3 * n:], speed, rotor, kf) != 0:
-            info[0], info[2] = RECORDED, _record.OK  # not expected: Python names the value
-            return 0.0
-        prev[:] = cur
-        prev_big[:] = big
-        scal[0], scal[1] = 1.0, margin
-        scal[2:8] = w
-        a_margin[j] = margin
-        a_feasible[j] = True
-        for i in range(6):
-            a_residual[j, i] = big[nf + 6 + i]
-        for i in range(4):
-            l_quat[j, i] = qpos[quat_adr + i]
-        for i in range(n):
-            l_servo[j, i] = qpos[servo_adr[i]]
-            l_push[j, i] = qpos[push_adr[i]]
-            l_thrust[j, i] = act[thrust_adr[i]]
-            a_speed[j, i] = speed[i]
-        # The plant's control period: n_sub physics steps (MujocoPlant.step).
-        for s in range(n_sub):
-            if kern.before_step(qpos_free, qvel_free, xfrc, inertia, work) != 0:
-                info[0], info[2] = IN_PLANT, s  # contact detection needed: Python toggles it
+        if mujoco is not None:
+            reason = _mujoco_step(k, j, sv, rot_out, tra_out, info, *mujoco)
+            if reason != 0:
+                info[0] = reason
                 return 0.0
-            _call_step(fn, m_addr, d_addr)
-            status = kern.after_step(qpos_free, qvel_free, warnings, work, sv)
-            if status != kern.OK:
-                info[0], info[2], info[3] = PLANT_FAILED, s, status
-                return 0.0
+        if paper is not None:  # PaperPlant.step: the wrench held over the control period
+            _kernels.paper_rk4(sv[:12], t, paper[0], paper[1],
+                               tra_out[_fused.OUT_CMD:_fused.OUT_CMD + 3],
+                               rot_out[_fused.OUT_CMD:_fused.OUT_CMD + 3], *paper[2:])
     info[0], info[1] = DONE, kend
     return 0.0
 
@@ -257,15 +276,8 @@ class Chunks:
 
         rot, tra = controller.rotational, controller.translational
         is_a = isinstance(rot, RotationalAFTNC), isinstance(tra, TranslationalAFTNC)
-        problem = allocator._default
-        n, nf = allocator.n_rotors, problem.n_f
-        self._plant, self._allocator, self._problem, self._n, self._nf = (
-            plant, allocator, problem, n, nf)
+        self._plant, self._allocator = plant, allocator
         self._sv = np.empty(15)
-        self._prev, self._cur = np.zeros(4 * n), np.empty(4 * n)
-        rows = problem.fast_matrix.shape[0]
-        self._prev_big, self._big = np.zeros(rows), np.empty(rows)
-        self._scal = np.zeros(8)
         self._info = np.zeros(4, dtype=np.int64)
         self._last = None  # the Allocation made from prev (to tell if Python made a newer one)
         kinds = np.array([reference_parts[0][0], reference_parts[1][0]], dtype=np.int64)
@@ -273,29 +285,45 @@ class Chunks:
         self._head = (kinds, params,
                       rot._fused_args if is_a[0] else None, None if is_a[0] else rot._args,
                       tra._fused_args if is_a[1] else None, None if is_a[1] else tra._args,
-                      rot._out, tra._out, tuple(columns), has_p, pitch_limit, runaway,
-                      problem.fast_matrix, problem.fast_rotor_array, nf, allocator.hold_thrust,
+                      rot._out, tra._out, tuple(columns), has_p, pitch_limit, runaway)
+        mujoco = paper = None
+        if allocator is not None:  # a MujocoPlant
+            problem = allocator._default
+            n, nf = allocator.n_rotors, problem.n_f
+            self._problem, self._n, self._nf = problem, n, nf
+            self._prev, self._cur = np.zeros(4 * n), np.empty(4 * n)
+            rows = problem.fast_matrix.shape[0]
+            self._prev_big, self._big = np.zeros(rows), np.empty(rows)
+            self._scal = np.zeros(8)
+            mujoco = (problem.fast_matrix, problem.fast_rotor_array, nf, allocator.hold_thrust,
                       allocator.thrust_min, allocator._inv_kf, allocator._step_check,
                       allocator._accept_angle, allocator._accept_thrust,
                       allocator._demand_cap, self._prev, self._prev_big, self._cur, self._big,
-                      self._scal, log.alloc_margin, log.alloc_feasible, log.alloc_residual,
-                      log.rotor_speed, log.quat, log.servo, log.push, log.thrust)
-        self._tail = plant._compiled_args(mj_step_address()) + (self._info,)
+                      self._scal, np.empty(6), log.alloc_margin, log.alloc_feasible,
+                      log.alloc_residual, log.rotor_speed, log.quat, log.servo, log.push,
+                      log.thrust) + plant._compiled_args(mj_step_address())
+        else:  # a PaperPlant
+            paper = (plant.dt / plant.substeps, plant.substeps, *plant._consts)
+        self._tail = (mujoco, paper, self._info)
 
     @classmethod
     def build(cls, plant, controller, allocator, reference, columns, has_p: bool,
               pitch_limit: float, runaway: float, log) -> Chunks | None:
-        """The chunks of this flight, or None unless it is a `MujocoPlant` flight through an
-        `Allocator` with a healthy fast path, the AFTNC (compiled, low-rank) or ANC
-        controllers, a `Reference` of `Cosine` / ``Constant`` trajectories, and a MuJoCo
-        library whose ``mj_step`` the chunks can call (`check_step`)."""
+        """The chunks of this flight, or None unless it flies the AFTNC (compiled,
+        low-rank) or ANC controllers along a `Reference` of `Cosine` / ``Constant``
+        trajectories, either on a `PaperPlant` or on a `MujocoPlant` through an `Allocator`
+        with a healthy fast path and a MuJoCo library whose ``mj_step`` the chunks can call
+        (`check_step`)."""
         from .allocation import Allocator
         from .control.aftnc import RotationalAFTNC, TranslationalAFTNC
         from .control.anc import RotationalANC, TranslationalANC
-        from .mujoco_plant import MujocoPlant
+        from .plants import PaperPlant
         from .trajectories import Reference
 
-        if type(plant) is not MujocoPlant or type(allocator) is not Allocator:
+        if type(plant) is PaperPlant:
+            if allocator is not None:
+                return None
+        elif type(allocator) is not Allocator or type(plant).__name__ != "MujocoPlant":
             return None
         rot, tra = controller.rotational, controller.translational
         if any(map(_patched, (plant, allocator, controller, rot, tra))):
@@ -309,42 +337,58 @@ class Chunks:
         if type(reference) is not Reference:
             return None
         parts = reference_args(reference.attitude), reference_args(reference.position)
-        problem = allocator._default
-        if None in parts or problem.failed or not problem.fast:
+        if None in parts:
             return None
-        if not check_step(plant.model, plant.data):
-            return None
+        if allocator is not None:
+            from .mujoco_plant import MujocoPlant
+
+            if type(plant) is not MujocoPlant:
+                return None
+            problem = allocator._default
+            if problem.failed or not problem.fast or not check_step(plant.model, plant.data):
+                return None
         return cls(plant, controller, allocator, parts, columns, has_p, pitch_limit, runaway,
                    log)
 
     def usable(self) -> bool:
-        """Whether the plant is in a state a chunk steps: actuator mode, contact detection
-        off (the vehicle far from the floor), not failed."""
+        """Whether the plant is in a state a chunk steps: a paper plant always; a MuJoCo
+        plant in actuator mode, with contact detection off (the vehicle far from the
+        floor), not failed."""
         plant = self._plant
+        if self._allocator is None:
+            return True
         return not plant._collide and plant._mode == "actuator" and plant._failed is None
 
     def run(self, k: int, kend: int, base: int, state, previous):
         """Steps k ... kend - 1 from ``state`` (step k's) and the allocation ``previous``
-        (None before the first). Returns (info (reason, k stopped at, code or physics step,
-        status), value, state of the step stopped at (None after IN_PLANT / PLANT_FAILED),
-        the latest allocation)."""
-        sv, prev, scal = self._sv, self._prev, self._scal
-        sv[0:3], sv[3:6], sv[6:9], sv[9:12], sv[12:15] = (
-            state.xi, state.xi_dot, state.eta, state.eta_dot, state.omega_b)
-        if previous is None:
-            prev[:] = 0.0
-            scal[0] = 0.0
-        elif previous is not self._last:  # made by Python: its commands are the holds
-            n = self._n
-            prev[:n], prev[n:2 * n] = previous.thrust, previous.rotor_speed
-            prev[2 * n:3 * n], prev[3 * n:] = previous.servo, previous.push
-            scal[0] = 1.0
-        plant = self._plant
+        (None before the first; MuJoCo only). Returns (info (reason, k stopped at, code or
+        physics step, status), value, state of the step stopped at (None after IN_PLANT /
+        PLANT_FAILED), the latest allocation)."""
+        sv, plant = self._sv, self._plant
+        paper = self._allocator is None
+        if paper:
+            sv[:12] = plant.x
+        else:
+            sv[0:3], sv[3:6], sv[6:9], sv[9:12], sv[12:15] = (
+                state.xi, state.xi_dot, state.eta, state.eta_dot, state.omega_b)
+            prev, scal = self._prev, self._scal
+            if previous is None:
+                prev[:] = 0.0
+                scal[0] = 0.0
+            elif previous is not self._last:  # made by Python: its commands are the holds
+                n = self._n
+                prev[:n], prev[n:2 * n] = previous.thrust, previous.rotor_speed
+                prev[2 * n:3 * n], prev[3 * n:] = previous.servo, previous.push
+                scal[0] = 1.0
         value = fly_chunk(k, kend, base, plant.dt, sv, *self._head, *self._tail)
         reason, stop = int(self._info[0]), int(self._info[1])
         done = stop - k
-        committed = done + (reason in (IN_PLANT, PLANT_FAILED))
-        if committed:
+        if paper:
+            plant.x[:] = sv[:12]
+            plant._steps += done
+            plant.t = plant._steps * plant.dt
+            return (reason, stop, int(self._info[2]), 0), value, plant.state, previous
+        if done + (reason in (IN_PLANT, PLANT_FAILED)):  # allocations were made
             previous = self._last = self._allocation()
             plant._rotor_speed = np.array(previous.rotor_speed)
         plant._steps += done

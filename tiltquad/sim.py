@@ -13,10 +13,10 @@ control step at or after their time and are logged as WARN events. Long flights 
 the last ``log_window`` seconds of rows (a ring buffer) with running statistics of the whole
 flight in ``FlightLog.stats``, so memory does not grow with the flight's length.
 
-Speed: in a MuJoCo flight through an allocator, the steps that need nothing but the control
-law, the allocator's pseudo-inverse layer and the physics run as compiled chunks of many steps
-(`tiltquad._flight`); every other step runs here, in Python. Both give the same flight to the
-bit (``compiled=False`` runs every step here).
+Speed: the steps that need nothing but the control law, the allocator's pseudo-inverse layer
+(MuJoCo) and the physics run as compiled chunks of many steps (`tiltquad._flight`); every
+other step runs here, in Python. Both give the same flight to the bit (``compiled=False`` runs
+every step here).
 """
 
 from __future__ import annotations
@@ -166,9 +166,9 @@ def simulate(
             whatever the duration); ``FlightLog.stats`` still covers every row flown. None
             (default) keeps every row.
         compiled: run the steps that need nothing but the control law, the allocator's fast
-            path and the physics as compiled chunks (`tiltquad._flight`; MuJoCo flights
-            through an allocator). False runs every step in Python: the same flight to the
-            bit, several times slower (for checks).
+            path and the physics as compiled chunks (`tiltquad._flight`; paper-plant flights
+            and MuJoCo flights through an allocator). False runs every step in Python: the
+            same flight to the bit, several times slower (for checks).
 
     Returns:
         A `FlightLog` whose status says how the run ended (module docstring).
@@ -237,7 +237,7 @@ def simulate(
     previous, saturated, changes, failed = None, False, 0, None
     floor = getattr(allocator, "lift_floor", None) is not None  # it needs the up axis
     chunks = None
-    if compiled and allocator is not None and noise is None:
+    if compiled and noise is None:
         chunks = _flight.Chunks.build(plant, controller, allocator, reference, columns, has_p,
                                       pitch_limit, RUNAWAY_ERROR, log)
     resume: tuple[int, int, float] | None = None
