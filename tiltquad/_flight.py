@@ -313,7 +313,7 @@ class Chunks:
         low-rank) or ANC controllers along a `Reference` of `Cosine` / ``Constant``
         trajectories, either on a `PaperPlant` or on a `MujocoPlant` through an `Allocator`
         with a healthy fast path and a MuJoCo library whose ``mj_step`` the chunks can call
-        (`check_step`)."""
+        (`check_step`). Compiles (first flight on a machine) or loads the chunk kernel."""
         from .allocation import Allocator
         from .control.aftnc import RotationalAFTNC, TranslationalAFTNC
         from .control.anc import RotationalANC, TranslationalANC
@@ -347,8 +347,15 @@ class Chunks:
             problem = allocator._default
             if problem.failed or not problem.fast or not check_step(plant.model, plant.data):
                 return None
-        return cls(plant, controller, allocator, parts, columns, has_p, pitch_limit, runaway,
-                   log)
+        chunks = cls(plant, controller, allocator, parts, columns, has_p, pitch_limit,
+                     runaway, log)
+        chunks._prepare()
+        return chunks
+
+    def _prepare(self) -> None:
+        """Compile `fly_chunk` for this flight's types, or load it from numba's cache, now
+        (a call of zero steps), so that the flight's wall time does not include it."""
+        fly_chunk(0, 0, 0, self._plant.dt, self._sv, *self._head, *self._tail)
 
     def usable(self) -> bool:
         """Whether the plant is in a state a chunk steps: a paper plant always; a MuJoCo

@@ -232,14 +232,14 @@ def simulate(
     timeline = _Timeline(faults, plant, log, dt, n, size)
     noise = _Noise(faults.noise, seed) if faults.noise is not None else None
     next_event = timeline.next_step()
+    chunks = None
+    if compiled and noise is None:  # (compiles its kernel on a machine's first flight)
+        chunks = _flight.Chunks.build(plant, controller, allocator, reference, columns, has_p,
+                                      pitch_limit, RUNAWAY_ERROR, log)
     start = time.perf_counter()
     status, message, k, j, base = "completed", "", 0, 0, 0
     previous, saturated, changes, failed = None, False, 0, None
     floor = getattr(allocator, "lift_floor", None) is not None  # it needs the up axis
-    chunks = None
-    if compiled and noise is None:
-        chunks = _flight.Chunks.build(plant, controller, allocator, reference, columns, has_p,
-                                      pitch_limit, RUNAWAY_ERROR, log)
     resume: tuple[int, int, float] | None = None
     with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
         k = 0
