@@ -1,18 +1,20 @@
 """The compiled flight chunks (`tiltquad._flight`): a flight with them is the flight without
 them, to the bit, on every path a chunk hands back to Python (issue 5, speed)."""
 
+import mujoco
 import numpy as np
 import pytest
 
 from tiltquad import _flight
 from tiltquad import _plant_kernels as kern
 from tiltquad.allocation import Allocator
-from tiltquad.control import make_controller
+from tiltquad.control import SixDofController, make_controller
 from tiltquad.faults import FaultSchedule, Gust, RotorFailure
 from tiltquad.model import load_model, vehicle_params
 from tiltquad.mujoco_plant import MujocoPlant
 from tiltquad.plants import PaperPlant
 from tiltquad.sim import simulate
+from tiltquad.state import Wrench
 from tiltquad.trajectories import PAPER_REFERENCE, Constant, Cosine, Reference
 
 
@@ -145,8 +147,9 @@ def test_chunks_report_a_physics_failure_as_python_does(chunk_calls):
     assert chunk_calls[-1][2:] == (_flight.PLANT_FAILED, 1000)
 
 
-def test_flights_the_chunks_cannot_fly_run_in_python(chunk_calls):
-    """A reference of another kind: no chunk, the same flight."""
+def test_flights_the_chunks_cannot_fly_run_in_python(chunk_calls, monkeypatch):
+    """A reference of another kind, a controller whose update() is overridden, a MuJoCo
+    callback: no chunk, the same flight as in Python."""
 
     class Hover:
         def __call__(self, t):
@@ -155,3 +158,24 @@ def test_flights_the_chunks_cannot_fly_run_in_python(chunk_calls):
     (a, _), (b, _) = _flights("anc", duration=0.3, reference=Reference(Hover(), Hover()))
     _assert_same(a, b)
     assert chunk_calls == []
+
+    class Nudged(SixDofController):
+        def update(self, state, reference):
+            out = super().update(state, reference)
+            return out._replace(wrench=Wrench(out.wrench.force, out.wrench.torque + 0.01))
+
+    plant = MujocoPlant()
+    base = make_controller("anc", plant.params)
+    nudged = Nudged("anc", base.rotational, base.translational)
+    log = simulate(plant, nudged, 0.3, allocator=Allocator(plant.model), plant_name="mujoco")
+    assert chunk_calls == [] and log.status == "completed"
+
+    calls = []
+    plant = MujocoPlant()
+    mujoco.set_mjcb_control(lambda m, d: calls.append(1))
+    try:
+        simulate(plant, make_controller("anc", plant.params), 0.1,
+                 allocator=Allocator(plant.model), plant_name="mujoco")
+    finally:
+        mujoco.set_mjcb_control(None)
+    assert chunk_calls == [] and len(calls) >= 4 * 100  # RK4: four stages a step

@@ -20,10 +20,18 @@ forces and checks (on the paper plant: the wrench held over its RK4 step).
 It stops and hands the step back to Python (which finishes it with the ordinary code and the
 same arithmetic) whenever the step needs anything else: an exit code from the log row, a
 demand the pseudo-inverse answer cannot take (the QPs), a physics step that needs contact
-detection, or a MuJoCo step that failed. `simulate` runs chunks only between the steps where
-something happens outside the control law (faults, the ring buffer, the P excitation samples,
-progress calls), and only while the allocation is not saturated. Same inputs, same bits:
-`tests/test_flight.py` compares whole flights with and without chunks.
+detection, or a MuJoCo step that failed (a diverged state, or a warning in strict mode).
+`simulate` runs chunks only between the steps where something happens outside the control law
+(faults, the ring buffer, the P excitation samples, progress calls), and only while the
+allocation is not saturated. Same inputs, same bits:
+`tests/test_flight_chunks.py` compares whole flights with and without chunks.
+
+MuJoCo from compiled code: ``mj_step`` is called outside the bindings, so an ``mju_error``
+inside it (which the bindings turn into ``mujoco.FatalError``) would end the process with
+MuJoCo's message instead. Chunks therefore run only on a model whose step `check_step` has
+just taken through the bindings, with contact detection off (no contact buffers to overflow)
+and no ``mjcb_*`` callback installed (a Python callback that raised could not unwind through
+compiled code).
 """
 
 from __future__ import annotations
@@ -76,14 +84,16 @@ def _mj_steps(fn, model, data, count):
 
 
 _ADDRESS: list[int | None] = []
+_NOLOAD = getattr(os, "RTLD_NOLOAD", 0)
 
 
 def mj_step_address() -> int | None:
     """Address of ``mj_step`` in the MuJoCo library the ``mujoco`` package loaded, or None if
     it cannot be found (then `simulate` runs without chunks).
 
-    The library is opened by its path in the package directory, which the dynamic loader
-    resolves to the copy already loaded by the bindings (checked by `check_step`)."""
+    The library is opened by its path in the package directory with ``RTLD_NOLOAD`` where
+    the platform has it: only the copy the bindings already loaded is found, never a second
+    one."""
     if not _ADDRESS:
         import mujoco
 
@@ -92,7 +102,8 @@ def mj_step_address() -> int | None:
         for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
             for path in sorted(glob.glob(os.path.join(folder, pattern))):
                 try:
-                    address = ctypes.cast(ctypes.CDLL(path).mj_step, ctypes.c_void_p).value
+                    lib = ctypes.CDLL(path, mode=ctypes.DEFAULT_MODE | _NOLOAD)
+                    address = ctypes.cast(lib.mj_step, ctypes.c_void_p).value
                 except (OSError, AttributeError):
                     continue
                 break
@@ -104,7 +115,9 @@ def mj_step_address() -> int | None:
 
 def check_step(model, data) -> bool:
     """Whether the compiled ``mj_step`` call gives the bindings' ``mujoco.mj_step`` to the
-    bit: two copies of ``data`` take three steps each way (``data`` itself is untouched)."""
+    bit: two copies of ``data`` take three steps each way (``data`` itself is untouched).
+    False, without a compiled call, if the bindings' steps raise (e.g. an invalid option:
+    the flight in Python then reports it)."""
     import mujoco
 
     fn = mj_step_address()
@@ -113,8 +126,11 @@ def check_step(model, data) -> bool:
     a, b = mujoco.MjData(model), mujoco.MjData(model)
     for copy in (a, b):
         mujoco.mj_copyData(copy, model, data)
-    for _ in range(3):
-        mujoco.mj_step(model, a)
+    try:
+        for _ in range(3):
+            mujoco.mj_step(model, a)
+    except Exception:
+        return False
     _mj_steps(fn, model._address, b._address, 3)
     return all(np.array_equal(getattr(a, name), getattr(b, name))
                for name in ("qpos", "qvel", "act", "qacc", "time")) and bool(a.time > data.time)
@@ -146,13 +162,13 @@ def _sample(kind, params, t, rows):
 
 
 @njit(cache=True)
-def _mujoco_step(k, j, sv, rot_out, tra_out, info, fast_matrix, fast_rotors, nf, hold_thrust,
+def _mujoco_step(j, sv, rot_out, tra_out, info, fast_matrix, fast_rotors, nf, hold_thrust,
                  tmin, inv_kf, step_check, accept_angle, accept_thrust, cap, prev, prev_big,
                  cur, big, scal, w, a_margin, a_feasible, a_residual, a_speed, l_quat, l_servo,
                  l_push, l_thrust, qpos, act, quat_adr, servo_adr, push_adr, thrust_adr, ctrl,
                  rotor, kf, fn, m_addr, d_addr, n_sub, qpos_free, qvel_free, xfrc, inertia,
                  work, warnings):
-    """The rest of MuJoCo control step k after the log row: the allocator's layer 1, the
+    """The rest of a MuJoCo control step after the log row: the allocator's layer 1, the
     commands, the MuJoCo log columns of row j, the physics steps (new state into sv).
     Returns 0, or the reason to stop (info[2], info[3] set)."""
     n = prev.shape[0] // 4
@@ -247,7 +263,7 @@ def fly_chunk(k0, kend, base, dt, sv, ref_kind, ref_params, rot_a, rot_n, tra_a,
             info[0], info[2] = RECORDED, code
             return value
         if mujoco is not None:
-            reason = _mujoco_step(k, j, sv, rot_out, tra_out, info, *mujoco)
+            reason = _mujoco_step(j, sv, rot_out, tra_out, info, *mujoco)
             if reason != 0:
                 info[0] = reason
                 return 0.0
@@ -257,6 +273,19 @@ def fly_chunk(k0, kend, base, dt, sv, ref_kind, ref_params, rot_a, rot_n, tra_a,
                                rot_out[_fused.OUT_CMD:_fused.OUT_CMD + 3], *paper[2:])
     info[0], info[1] = DONE, kend
     return 0.0
+
+
+_CALLBACK_GETTERS: list = []
+
+
+def _mujoco_callbacks() -> bool:
+    """Whether any of MuJoCo's global ``mjcb_*`` callbacks is installed."""
+    if not _CALLBACK_GETTERS:
+        import mujoco
+
+        _CALLBACK_GETTERS.extend(getattr(mujoco, name) for name in dir(mujoco)
+                                 if name.startswith("get_mjcb_"))
+    return any(get() is not None for get in _CALLBACK_GETTERS)
 
 
 def _patched(obj: object) -> bool:
@@ -315,10 +344,14 @@ class Chunks:
         with a healthy fast path and a MuJoCo library whose ``mj_step`` the chunks can call
         (`check_step`). Compiles (first flight on a machine) or loads the chunk kernel."""
         from .allocation import Allocator
+        from .control import SixDofController
         from .control.aftnc import RotationalAFTNC, TranslationalAFTNC
         from .control.anc import RotationalANC, TranslationalANC
         from .plants import PaperPlant
         from .trajectories import Reference
+
+        if type(controller) is not SixDofController:  # a subclass may change update()
+            return None
 
         if type(plant) is PaperPlant:
             if allocator is not None:
@@ -345,7 +378,9 @@ class Chunks:
             if type(plant) is not MujocoPlant:
                 return None
             problem = allocator._default
-            if problem.failed or not problem.fast or not check_step(plant.model, plant.data):
+            if problem.failed or not problem.fast or _mujoco_callbacks():
+                return None
+            if not check_step(plant.model, plant.data):
                 return None
         chunks = cls(plant, controller, allocator, parts, columns, has_p, pitch_limit,
                      runaway, log)
@@ -360,11 +395,12 @@ class Chunks:
     def usable(self) -> bool:
         """Whether the plant is in a state a chunk steps: a paper plant always; a MuJoCo
         plant in actuator mode, with contact detection off (the vehicle far from the
-        floor), not failed."""
+        floor), not failed, and no MuJoCo callback installed (module docstring)."""
         plant = self._plant
         if self._allocator is None:
             return True
-        return not plant._collide and plant._mode == "actuator" and plant._failed is None
+        return (not plant._collide and plant._mode == "actuator" and plant._failed is None
+                and not _mujoco_callbacks())
 
     def run(self, k: int, kend: int, base: int, state, previous):
         """Steps k ... kend - 1 from ``state`` (step k's) and the allocation ``previous``
