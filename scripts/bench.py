@@ -1,6 +1,7 @@
 """tiltquad benchmarks: medians and ratios measured in one run, on this machine.
 
-    python scripts/bench.py [--only paper,estimator,mujoco,allocation] [--duration 20]
+    python scripts/bench.py [--only paper,estimator,mujoco,integrator,allocation]
+                            [--duration 20]
 
 * paper: wall time of the paper's 20 s flight on the paper plant, AFTNC and ANC (m1 = 512,
   m2 = 125), with the per-step cost of the controller and the plant.
@@ -10,6 +11,8 @@
   the Rerun log, with the compiled flight chunks (the default) and with every step in Python;
   the per-step cost inside the chunks; the per-step split of controller, allocation and plant
   called one by one from Python.
+* integrator: the MuJoCo flights with the model's RK4 and with MuJoCo's implicitfast
+  integrator: wall time and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
 
@@ -189,6 +192,45 @@ def bench_mujoco(duration: float, repeats: int = 3) -> None:
               f"{statistics.median(tp) / 1e3:5.1f} us")
 
 
+def bench_integrator(duration: float) -> None:
+    """The 20 s MuJoCo flights with the model's RK4 against MuJoCo's implicitfast integrator
+    at the same 1 ms step: wall time (with the Rerun log) and how far the flight moves."""
+    import tempfile
+    from pathlib import Path
+
+    import mujoco
+
+    from tiltquad.allocation import Allocator
+    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.rerun_log import write_rrd
+
+    print(f"== MuJoCo integrator, {duration:g} s flight with the Rerun log: RK4 (the model's) "
+          "against implicitfast ==")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("aftnc", "anc"):
+            logs = {}
+            for integrator in ("RK4", "IMPLICITFAST"):
+                plant = MujocoPlant()
+                plant.model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator}")
+                start = time.perf_counter()
+                log = simulate(plant, make_controller(name, plant.params), duration,
+                               allocator=Allocator(plant.model), plant_name="mujoco")
+                write_rrd(log, Path(tmp) / f"{name}.rrd", geometry=plant.geometry)
+                wall = time.perf_counter() - start
+                logs[integrator] = log
+                line = (f"{name:6s} {integrator:12s} wall {wall:5.2f} s   "
+                        f"{log.duration_s / wall:5.2f}x real time (flight {log.wall_s:.2f} s)")
+                if integrator != "RK4":
+                    ref = logs["RK4"]
+                    e0, x0 = ref.tracking_rms(5.0, duration)
+                    e1, x1 = log.tracking_rms(5.0, duration)
+                    rms = max(np.abs(e1 - e0).max(), np.abs(x1 - x0).max())
+                    line += (f"   vs RK4: max |dxi| {np.abs(log.xi - ref.xi).max():.2e} m, "
+                             f"max |deta| {np.abs(log.eta - ref.eta).max():.2e} rad, RMS 5-20 s "
+                             f"differs by <= {rms:.1e}")
+                print(line)
+
+
 def bench_allocation() -> None:
     import sys
     from pathlib import Path
@@ -205,7 +247,7 @@ def bench_allocation() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="paper,estimator,mujoco,allocation")
+    parser.add_argument("--only", default="paper,estimator,mujoco,integrator,allocation")
     parser.add_argument("--duration", type=float, default=20.0)
     args = parser.parse_args()
     parts = set(args.only.split(","))
@@ -215,6 +257,8 @@ def main() -> None:
         bench_estimator()
     if "mujoco" in parts:
         bench_mujoco(args.duration)
+    if "integrator" in parts:
+        bench_integrator(args.duration)
     if "allocation" in parts:
         bench_allocation()
 
