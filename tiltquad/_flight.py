@@ -319,7 +319,7 @@ class Chunks:
         if allocator is not None:  # a MujocoPlant
             problem = allocator._default
             n, nf = allocator.n_rotors, problem.n_f
-            self._problem, self._n, self._nf = problem, n, nf
+            self._problem, self._n = problem, n
             self._prev, self._cur = np.zeros(4 * n), np.empty(4 * n)
             rows = problem.fast_matrix.shape[0]
             self._prev_big, self._big = np.zeros(rows), np.empty(rows)
@@ -440,14 +440,7 @@ class Chunks:
 
     def _allocation(self):
         """The `Allocation` the allocator's fast path returns for the chunk's last step."""
-        from .allocation import Allocation
+        from .allocation import _pinv_answer
 
-        n, nf, problem = self._n, self._nf, self._problem
-        out, big = self._prev.copy(), self._prev_big.copy()
-        w = self._scal[2:8].copy()
-        for a in (out, big, w):
-            a.setflags(write=False)
-        return Allocation._make(
-            True, float(self._scal[1]), big[nf + 6:nf + 12], big[nf:nf + 6], w, out[:n],
-            out[n:2 * n], out[2 * n:3 * n], out[3 * n:], big[:nf].reshape(n, 3),
-            problem.failed_names, "pinv", "", problem.failed)
+        return _pinv_answer(self._problem, float(self._scal[1]), self._scal[2:8].copy(),
+                            self._prev_big.copy(), self._prev.copy())

@@ -295,6 +295,22 @@ assert tuple(f.name for f in fields(Allocation)) == (
 ), "Allocation._make must fill every field"
 
 
+def _pinv_answer(problem: _Problem, margin: float, w: np.ndarray, big: np.ndarray,
+                 out: np.ndarray) -> Allocation:
+    """The feasible layer-1 answer from `_kernels.alloc_pinv`'s ``big`` and ``out`` (made
+    read-only, as their views in the answer) for the demand ``w`` (6,)."""
+    nf = problem.n_f
+    n = nf // 3
+    out.setflags(write=False)
+    big.setflags(write=False)
+    w.setflags(write=False)
+    return Allocation._make(
+        True, margin, big[nf + 6 : nf + 12], big[nf : nf + 6], w, out[:n], out[n : 2 * n],
+        out[2 * n : 3 * n], out[3 * n :], big[:nf].reshape(n, 3), problem.failed_names,
+        "pinv", "", problem.failed,
+    )
+
+
 def to_json(allocation: Allocation) -> dict[str, Any]:
     """The JSON form of ``tiltquad allocate --json``: plain floats and lists.
 
@@ -1018,14 +1034,7 @@ class Allocator:
             self._clip_held(servo, push, problem.failed)
             out[2 * n:3 * n], out[3 * n:] = servo, push
         # At full rank A A^+ = I: the residual is round-off, the answer feasible.
-        out.setflags(write=False)  # read-only, and so are the views of out and big
-        big.setflags(write=False)
-        w.setflags(write=False)
-        return Allocation._make(
-            True, margin, big[nf + 6 : nf + 12], big[nf : nf + 6], w, out[:n], out[n : 2 * n],
-            out[2 * n : 3 * n], out[3 * n :], big[:nf].reshape(n, 3), problem.failed_names,
-            "pinv", "", problem.failed,
-        )
+        return _pinv_answer(problem, margin, w, big, out)
 
     def _check_up(self, up: Sequence[float] | np.ndarray) -> np.ndarray | None:
         """``up`` as a unit array (3,), or None when there is no lift floor to use it for."""
