@@ -713,27 +713,56 @@ def _chain(allocator: Allocator, wrenches: np.ndarray) -> list[Allocation]:
     return out
 
 
-def _jumps(answers: list[Allocation], thrust_max: np.ndarray) -> tuple[int, list[tuple]]:
-    """Steps k -> k+1 where a rotor's servo or push angle moves more than STEP_LIMIT: all of
-    them, and those not at a genuine branch change. Branch changes: the rotor is nearly idle
-    at either end (thrust below IDLE_FRACTION T_max: its direction is undefined at zero
-    thrust, and it may resume in another), or the answer changed its QP step or stage within
-    the last SETTLE_STEPS steps (a different lexicographic level: torque out of reach ->
-    torque met -> demand met, e.g. when saturation ends)."""
-    servo = np.array([a.servo for a in answers])
-    push = np.array([a.push for a in answers])
+def _branch_change(answers: list[Allocation], thrust_max: np.ndarray):
+    """A predicate ``(k0, k1, i) -> bool``: whether rotor i is at a genuine branch change
+    somewhere between answers k0 and k1. Branch changes: the rotor is nearly idle at one of
+    them (thrust below IDLE_FRACTION T_max: its direction is undefined at zero thrust, and it
+    may resume in another), or the answer changed its QP step or stage within SETTLE_STEPS
+    steps before k1 (a different lexicographic level: torque out of reach -> torque met ->
+    demand met, e.g. when saturation ends)."""
     thrust = np.array([a.thrust for a in answers])
     level = [(a.stage, a.qp_step) for a in answers]
-    changed = [k for k in range(1, len(level)) if level[k] != level[k - 1]]
-    big = (np.abs(np.diff(servo, axis=0)) > STEP_LIMIT) | (np.abs(np.diff(push, axis=0))
-                                                            > STEP_LIMIT)
-    unjustified = []
-    for k, i in zip(*np.nonzero(big), strict=True):
-        idle = min(thrust[k, i], thrust[k + 1, i]) < IDLE_FRACTION * thrust_max[i]
-        settling = any(k + 1 - SETTLE_STEPS <= c <= k + 1 for c in changed)
-        if not (idle or settling):
-            unjustified.append((int(k), int(i), level[k], level[k + 1]))
+    changed = np.array([k for k in range(1, len(level)) if level[k] != level[k - 1]], dtype=int)
+
+    def at_branch(k0: int, k1: int, i: int) -> bool:
+        idle = thrust[k0:k1 + 1, i].min() < IDLE_FRACTION * thrust_max[i]
+        settling = bool(np.any((changed >= k0 + 1 - SETTLE_STEPS) & (changed <= k1)))
+        return idle or settling
+
+    return at_branch
+
+
+def _angles(answers: list[Allocation]) -> np.ndarray:
+    """Servo and push angles of ``answers``, shape (N, 8), rad."""
+    return np.hstack([np.array([a.servo for a in answers]), np.array([a.push for a in answers])])
+
+
+def _jumps(answers: list[Allocation], thrust_max: np.ndarray) -> tuple[int, list[tuple]]:
+    """Steps k -> k+1 where a rotor's servo or push angle moves more than STEP_LIMIT: how
+    many (per rotor), and those (k, rotor) not at a genuine branch change (`_branch_change`)."""
+    at_branch = _branch_change(answers, thrust_max)
+    n = len(answers[0].servo)
+    step = np.abs(np.diff(_angles(answers), axis=0))
+    big = np.maximum(step[:, :n], step[:, n:]) > STEP_LIMIT  # (N - 1, n): servo or push
+    unjustified = [(int(k), int(i)) for k, i in zip(*np.nonzero(big), strict=True)
+                   if not at_branch(k, k + 1, int(i))]
     return int(big.sum()), unjustified
+
+
+def _reversals(answers: list[Allocation], thrust_max: np.ndarray, size: float) -> int:
+    """Chattering: the steps k -> k+1 -> k+2 where an angle moves more than ``size`` (rad) and
+    then more than ``size`` straight back, not at a genuine branch change."""
+    at_branch = _branch_change(answers, thrust_max)
+    n = len(answers[0].servo)
+    d = np.diff(_angles(answers), axis=0)
+    back = (d[:-1] * d[1:] < 0) & (np.minimum(np.abs(d[:-1]), np.abs(d[1:])) > size)
+    return sum(not at_branch(k, k + 2, int(j) % n) for k, j in zip(*np.nonzero(back),
+                                                                  strict=True))
+
+
+def _variation(answers: list[Allocation]) -> float:
+    """Total variation of all hinge angles along ``answers``, rad."""
+    return float(np.abs(np.diff(_angles(answers), axis=0)).sum())
 
 
 @pytest.fixture(scope="module")
@@ -751,19 +780,31 @@ def saturated_flight(model: mujoco.MjModel) -> np.ndarray:
 
 def test_saturated_demands_give_continuous_angles(model: mujoco.MjModel,
                                                   saturated_flight: np.ndarray) -> None:
-    """Along 2500 saturated demands (1 ms apart) no hinge angle moves more than 0.2 rad in
-    a step except at a genuine branch change; without the continuity term hundreds do.
-    Attitude torque is still met as before (torque residual within 0.01 N m of it); the
-    force error grows by at most 5 % (rms)."""
+    """Along 2500 saturated demands (1 ms apart) the continuity term removes the chattering:
+    no angle steps more than 0.1 rad and straight back (without it: more than 10), the angles'
+    total variation is at most 60 % of what it was, and all but a few of the hundreds of angle
+    steps over 0.2 rad outside a branch change are gone. Attitude torque is still met as before
+    (torque residual within 0.01 N m of it); the force error grows by at most 5 % (rms).
+
+    The demands come from a chaotic flight (continuity 0), which another seed, or another
+    CPU's rounding, changes in detail; the bounds hold with margin for seeds 0-5 (reversals
+    > 0.1 rad: 14-33 without, 0 with; variation ratio 0.39-0.45; steps > 0.2 rad outside a
+    branch change: 228-355 without, 0-3 with, all in monotone sweeps after a fast demand, the
+    largest 0.25 rad; steps > 0.2 rad in all: 19-24 with)."""
     old = _chain(Allocator(model, continuity=0.0), saturated_flight)
     new = _chain(Allocator(model), saturated_flight)
     thrust_max = rotor_geometry(model).thrust_max
     old_big, old_bad = _jumps(old, thrust_max)
     new_big, new_bad = _jumps(new, thrust_max)
+    old_back, new_back = (_reversals(a, thrust_max, 0.1) for a in (old, new))
+    ratio = _variation(new) / _variation(old)
     print(f"\nangle steps > {STEP_LIMIT} rad in {len(new)} steps: without continuity {old_big} "
-          f"({len(old_bad)} not at a branch change), with {new_big} ({len(new_bad)})")
-    assert len(old_bad) > 50  # the chattering this fixes
-    assert new_bad == []
+          f"({len(old_bad)} not at a branch change), with {new_big} ({len(new_bad)}); "
+          f"reversals > 0.1 rad {old_back} -> {new_back}; total variation ratio {ratio:.2f}")
+    assert old_back > 10 and len(old_bad) > 100  # the chattering this fixes
+    assert new_back == 0
+    assert ratio <= 0.6
+    assert len(new_bad) <= 5
     assert new_big <= 30
     for answer in new[::50]:
         assert_within_limits(Allocator(model), answer)
