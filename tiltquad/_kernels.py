@@ -298,9 +298,13 @@ def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
     acc = b.copy()  # a local accumulator: no aliasing with a_t, so the loop vectorises
     for col in range(a_t.shape[0]):
         x = xa[col]
-        a_col = a_t[col]
-        for row in range(row_lo[col], row_hi[col]):
-            acc[row] += a_col[row] * x
+        # Views of the column's non-zero rows, indexed from 0: with range(row_lo, row_hi) the
+        # index may be negative as far as numba knows, and its wraparound check stops LLVM
+        # vectorising the loop (3x slower). Same sums in the same order.
+        a_col = a_t[col, row_lo[col]:row_hi[col]]
+        acc_col = acc[row_lo[col]:row_hi[col]]
+        for j in range(a_col.shape[0]):
+            acc_col[j] += a_col[j] * x
     for row in range(n):
         out[row] = math.exp(acc[row])
 
