@@ -528,8 +528,23 @@ def test_batched_wrenches_match_achieved_wrench():
 
 DATA = Path(__file__).with_name("data")
 # "Identical": on the machine that recorded the reference the fast path is bit-identical (max
-# |difference| 0); this only leaves room for another CPU's last bits in MuJoCo itself.
+# |difference| 0); this only leaves room for another CPU's last bits in MuJoCo itself (glibc
+# picks its exp, sin, cos by CPU): 1e-12 of each sample's scale, 1 + max |entry| of its row.
+# Per row, because a 1-ulp change of qvel moves a near-zero qacc entry by a few 1e-12 when
+# the same row holds entries of 1e3 (measured: 1e-15 to 1e-13 of the row's largest entry).
 SAME = 1e-12
+
+
+def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str) -> None:
+    """|actual - expected| <= SAME (1 + max |expected row|) for every row (sample) of the
+    (N, ...) arrays; the message names the field, the sample and the sizes."""
+    assert actual.shape == expected.shape, (field, actual.shape, expected.shape)
+    n = expected.shape[0]
+    scale = 1.0 + np.abs(expected).reshape(n, -1).max(axis=1, initial=0.0)
+    err = np.abs(actual - expected).reshape(n, -1).max(axis=1, initial=0.0)
+    k = int(np.argmax(err / scale))
+    assert np.all(err <= SAME * scale), (
+        f"{field}: sample {k} differs by {err[k]:.3g}, more than {SAME:g} x {scale[k]:.3g}")
 NO_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
@@ -550,16 +565,16 @@ def test_reproduces_the_recorded_reference(recorded, scenario: str, fast: bool) 
     """Replay of each recorded command sequence (2 s closed-loop AFTNC commands; the same with
     a gust, a failed rotor and a stuck hinge on a strict plant; a bouncing landing; ideal
     wrenches with 2 physics steps per control step): qpos, qvel, act, ctrl, qacc, xfrc_applied,
-    body_inertia, eta, eta_dot every 20 steps and ncon, touching_floor() at every step equal
-    the recording, with the physics-only twin and contact gating (fast) and without."""
+    body_inertia, eta, eta_dot every 20 steps (to SAME of each sample's scale) and ncon,
+    touching_floor() at every step equal the recording, with the physics-only twin and
+    contact gating (fast) and without."""
     rec, ref = recorded
     plant = rec.make_plant(scenario, physics_only=fast, gate_contacts=fast)
     assert (plant.model.ngeom < plant.render_model.ngeom) == fast
     assert plant.contact_gating == fast
     out = rec.run(scenario, ref["flight_commands"], plant)
     for field in rec.FIELDS:
-        np.testing.assert_allclose(out[field], ref[f"{scenario}/{field}"], rtol=SAME, atol=SAME,
-                                   err_msg=field)
+        assert_same_rows(out[field], ref[f"{scenario}/{field}"], field)
     np.testing.assert_array_equal(out["ncon"], ref[f"{scenario}/ncon"])
     np.testing.assert_array_equal(out["touching"], ref[f"{scenario}/touching"])
     if scenario == "floor":  # lands, bounces: contacts come and go
