@@ -924,7 +924,12 @@ def test_continuity_never_changes_a_verdict(model: mujoco.MjModel, allocator: Al
         if previous.feasible:
             np.testing.assert_allclose(previous.achieved, w, atol=1e-6)
         verdicts.append(previous.feasible)
-    assert 0.1 < np.mean(verdicts) < 0.9  # both sides of the boundary visited
+    # The walk must cross the boundary often, both ways (seed 12: 1295 feasible, 205
+    # infeasible, 46 crossings), or the verdict checks above test one side only.
+    verdicts = np.array(verdicts)
+    crossings = int(np.count_nonzero(verdicts[1:] != verdicts[:-1]))
+    assert verdicts.sum() >= 50 and (~verdicts).sum() >= 50 and crossings >= 10, (
+        verdicts.sum(), (~verdicts).sum(), crossings)
 
 
 def test_continuity_keeps_the_verdict_beyond_the_polytope(model: mujoco.MjModel) -> None:
