@@ -899,6 +899,9 @@ def test_a_far_demand_is_approached_at_the_rate_limits(model: mujoco.MjModel) ->
         assert steps < 200
         previous = answer
     slew = max(np.abs(final.servo).max(), np.abs(final.push).max())
+    # Other answers than `final` (the minimum-norm one) meet the demand nearer to hover, so the
+    # slew to `final` (58 steps) bounds the steps only roughly: 52 measured. 0.8 is that
+    # observation with a margin, not a guarantee.
     assert steps >= 0.8 * slew / (SERVO_RATE * allocator.dt)
     assert limited >= 0.9 * (steps - 1)
     assert errors[-1] < 0.2 * errors[0]
