@@ -715,11 +715,11 @@ def _chain(allocator: Allocator, wrenches: np.ndarray) -> list[Allocation]:
 
 def _branch_change(answers: list[Allocation], thrust_max: np.ndarray):
     """A predicate ``(k0, k1, i) -> bool``: whether rotor i is at a genuine branch change
-    somewhere between answers k0 and k1. Branch changes: the rotor is nearly idle at one of
-    them (thrust below IDLE_FRACTION T_max: its direction is undefined at zero thrust, and it
-    may resume in another), or the answer changed its QP step or stage within SETTLE_STEPS
-    steps before k1 (a different lexicographic level: torque out of reach -> torque met ->
-    demand met, e.g. when saturation ends)."""
+    somewhere between answers k0 and k1. Branch changes: the rotor is nearly idle in one of
+    the answers k0..k1 (thrust below IDLE_FRACTION T_max: its direction is undefined at zero
+    thrust, and it may resume in another), or the answers changed their QP step or stage
+    within SETTLE_STEPS steps before k1 (a different lexicographic level: torque out of reach
+    -> torque met -> demand met, e.g. when saturation ends)."""
     thrust = np.array([a.thrust for a in answers])
     level = [(a.stage, a.qp_step) for a in answers]
     changed = np.array([k for k in range(1, len(level)) if level[k] != level[k - 1]], dtype=int)
