@@ -717,9 +717,9 @@ def _branch_change(answers: list[Allocation], thrust_max: np.ndarray):
     """A predicate ``(k0, k1, i) -> bool``: whether rotor i is at a genuine branch change
     somewhere between answers k0 and k1. Branch changes: the rotor is nearly idle in one of
     the answers k0..k1 (thrust below IDLE_FRACTION T_max: its direction is undefined at zero
-    thrust, and it may resume in another), or the answers changed their QP step or stage
-    within SETTLE_STEPS steps before k1 (a different lexicographic level: torque out of reach
-    -> torque met -> demand met, e.g. when saturation ends)."""
+    thrust, and it may resume in another), or the answers changed their QP step or stage at
+    an answer from k0 + 1 - SETTLE_STEPS to k1 (a different lexicographic level: torque out
+    of reach -> torque met -> demand met, e.g. when saturation ends)."""
     thrust = np.array([a.thrust for a in answers])
     level = [(a.stage, a.qp_step) for a in answers]
     changed = np.array([k for k in range(1, len(level)) if level[k] != level[k - 1]], dtype=int)
@@ -739,25 +739,30 @@ def _angles(answers: list[Allocation]) -> np.ndarray:
 
 def _jumps(answers: list[Allocation], thrust_max: np.ndarray) -> tuple[int, list[tuple]]:
     """Steps k -> k+1 where a rotor's servo or push angle moves more than STEP_LIMIT: how
-    many (per rotor), and those (k, rotor) not at a genuine branch change (`_branch_change`)."""
+    many (per rotor), and those not at a genuine branch change (`_branch_change`) as
+    (k, rotor, level at k, level at k+1), level = (stage, qp_step)."""
     at_branch = _branch_change(answers, thrust_max)
     n = len(answers[0].servo)
     step = np.abs(np.diff(_angles(answers), axis=0))
     big = np.maximum(step[:, :n], step[:, n:]) > STEP_LIMIT  # (N - 1, n): servo or push
-    unjustified = [(int(k), int(i)) for k, i in zip(*np.nonzero(big), strict=True)
+    level = [(a.stage, a.qp_step) for a in answers]
+    unjustified = [(int(k), int(i), level[k], level[k + 1])
+                   for k, i in zip(*np.nonzero(big), strict=True)
                    if not at_branch(k, k + 1, int(i))]
     return int(big.sum()), unjustified
 
 
-def _reversals(answers: list[Allocation], thrust_max: np.ndarray, size: float) -> int:
+def _reversals(answers: list[Allocation], thrust_max: np.ndarray,
+               size: float) -> list[tuple[int, int]]:
     """Chattering: the steps k -> k+1 -> k+2 where an angle moves more than ``size`` (rad) and
-    then more than ``size`` straight back, not at a genuine branch change."""
+    then more than ``size`` straight back, not at a genuine branch change: (k, angle) with
+    angles 0..n-1 the servos and n..2n-1 the pushes."""
     at_branch = _branch_change(answers, thrust_max)
     n = len(answers[0].servo)
     d = np.diff(_angles(answers), axis=0)
     back = (d[:-1] * d[1:] < 0) & (np.minimum(np.abs(d[:-1]), np.abs(d[1:])) > size)
-    return sum(not at_branch(k, k + 2, int(j) % n) for k, j in zip(*np.nonzero(back),
-                                                                  strict=True))
+    return [(int(k), int(j)) for k, j in zip(*np.nonzero(back), strict=True)
+            if not at_branch(k, k + 2, int(j) % n)]
 
 
 def _variation(answers: list[Allocation]) -> float:
@@ -781,16 +786,17 @@ def saturated_flight(model: mujoco.MjModel) -> np.ndarray:
 def test_saturated_demands_give_continuous_angles(model: mujoco.MjModel,
                                                   saturated_flight: np.ndarray) -> None:
     """Along 2500 saturated demands (1 ms apart) the continuity term removes the chattering:
-    no angle steps more than 0.1 rad and straight back (without it: more than 10), the angles'
-    total variation is at most 60 % of what it was, and all but a few of the hundreds of angle
-    steps over 0.2 rad outside a branch change are gone. Attitude torque is still met as before
+    outside a branch change no angle steps more than 0.1 rad and straight back (without it:
+    more than 10), and all but a few of the hundreds of angle steps over 0.2 rad are gone; the
+    angles' total variation is at most 60 % of what it was. Attitude torque is still met as before
     (torque residual within 0.01 N m of it); the force error grows by at most 5 % (rms).
 
     The demands come from a chaotic flight (continuity 0), which another seed, or another
-    CPU's rounding, changes in detail; the bounds hold with margin for seeds 0-5 (reversals
-    > 0.1 rad: 14-33 without, 0 with; variation ratio 0.39-0.45; steps > 0.2 rad outside a
-    branch change: 228-355 without, 0-3 with, all in monotone sweeps after a fast demand, the
-    largest 0.25 rad; steps > 0.2 rad in all: 19-24 with)."""
+    CPU's rounding, changes in detail; the bounds hold with margin for the flights of
+    controller seeds 0-5 (`python scripts/continuity_seeds.py`: reversals > 0.1 rad 14-33
+    without, 0 with; variation ratio 0.39-0.45; steps > 0.2 rad outside a branch change
+    228-355 without, 0-3 with, all in monotone sweeps after a fast demand, the largest
+    0.28 rad; steps > 0.2 rad in all: 19-24 with)."""
     old = _chain(Allocator(model, continuity=0.0), saturated_flight)
     new = _chain(Allocator(model), saturated_flight)
     thrust_max = rotor_geometry(model).thrust_max
@@ -800,11 +806,12 @@ def test_saturated_demands_give_continuous_angles(model: mujoco.MjModel,
     ratio = _variation(new) / _variation(old)
     print(f"\nangle steps > {STEP_LIMIT} rad in {len(new)} steps: without continuity {old_big} "
           f"({len(old_bad)} not at a branch change), with {new_big} ({len(new_bad)}); "
-          f"reversals > 0.1 rad {old_back} -> {new_back}; total variation ratio {ratio:.2f}")
-    assert old_back > 10 and len(old_bad) > 100  # the chattering this fixes
-    assert new_back == 0
+          f"reversals > 0.1 rad {len(old_back)} -> {len(new_back)}; total variation ratio "
+          f"{ratio:.2f}")
+    assert len(old_back) > 10 and len(old_bad) > 100  # the chattering this fixes
+    assert new_back == [], new_back  # (k, angle): angles 0-3 servo, 4-7 push
     assert ratio <= 0.6
-    assert len(new_bad) <= 5
+    assert len(new_bad) <= 5, new_bad
     assert new_big <= 30
     for answer in new[::50]:
         assert_within_limits(Allocator(model), answer)

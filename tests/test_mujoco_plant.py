@@ -533,6 +533,7 @@ DATA = Path(__file__).with_name("data")
 # Per row, because a 1-ulp change of qvel moves a near-zero qacc entry by a few 1e-12 when
 # the same row holds entries of 1e3 (measured: 1e-15 to 1e-13 of the row's largest entry).
 SAME = 1e-12
+NO_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
 def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str) -> None:
@@ -540,12 +541,13 @@ def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str) -> No
     (N, ...) arrays; the message names the field, the sample and the sizes."""
     assert actual.shape == expected.shape, (field, actual.shape, expected.shape)
     n = expected.shape[0]
+    assert n > 0, f"{field}: no samples"
+    # (Stricter than assert_allclose on NaN: a NaN anywhere fails, as none is recorded.)
     scale = 1.0 + np.abs(expected).reshape(n, -1).max(axis=1, initial=0.0)
     err = np.abs(actual - expected).reshape(n, -1).max(axis=1, initial=0.0)
     k = int(np.argmax(err / scale))
     assert np.all(err <= SAME * scale), (
         f"{field}: sample {k} differs by {err[k]:.3g}, more than {SAME:g} x {scale[k]:.3g}")
-NO_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
 @pytest.fixture(scope="module")

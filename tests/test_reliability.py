@@ -416,9 +416,10 @@ def test_stuck_servo_holds_its_angle():
     assert angle == pytest.approx(log.push[k, 2], abs=1e-12)
     assert plant.data.ctrl[plant.geometry.push_actuator_id[2]] == angle
     # The joint stays at its held angle (position servo against the gimbal loads), while the
-    # other hinges keep moving (measured: held within 1.1e-3 rad, push1 sweeps 0.12 rad).
+    # other push hinges keep moving (measured: held within 1.1e-3 rad, the others sweep
+    # 0.12-0.36 rad).
     held = np.abs(log.push[k:, 2] - angle).max()
-    moving = np.ptp(log.push[k:, 0])
+    moving = np.ptp(log.push[k:, [0, 1, 3]], axis=0).max()
     assert held < 0.05
     assert moving > 0.05 and moving > 10 * held, (moving, held)
     assert any(text.startswith("fault: joint push3 stuck at") for _, _, text in log.events)

@@ -300,7 +300,7 @@ def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
         x = xa[col]
         # Views of the column's non-zero rows, indexed from 0: with range(row_lo, row_hi) the
         # index may be negative as far as numba knows, and its wraparound check stops LLVM
-        # vectorising the loop (3x slower). Same sums in the same order.
+        # vectorising the loop (3x slower loop, 1.7x slower kernel). Same sums, same order.
         a_col = a_t[col, row_lo[col]:row_hi[col]]
         acc_col = acc[row_lo[col]:row_hi[col]]
         for j in range(a_col.shape[0]):
