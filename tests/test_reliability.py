@@ -572,3 +572,39 @@ def test_log_window_mujoco_allocation_fields():
     assert log.t.size == 100 and log.alloc_margin.shape == (100,)
     assert np.isfinite(log.alloc_margin).all() and log.wrench_achieved.shape == (100, 6)
     assert log.stats["saturated_steps"] >= int((~log.alloc_feasible).sum())
+
+
+def test_log_window_metrics_hold_only_windows_the_log_holds(params):
+    """A window the log does not hold from its start is None, not the RMS of its fragment;
+    the last-5-s keys need the last 5 s (or the whole of a shorter flight)."""
+    from tiltquad.metrics import flight_metrics
+
+    full = flight_metrics(simulate(PaperPlant(params), make_controller("aftnc", params), 2.5))
+    ring = flight_metrics(simulate(PaperPlant(params), make_controller("aftnc", params), 2.5,
+                                   log_window=1.0))
+    assert full["rms_eta_0_2"] is not None and full["rms_eta_2_5"] is not None
+    assert ring["rms_eta_0_2"] is None and ring["rms_xi_0_2"] is None  # holds 1.501 .. 2.5 s
+    assert ring["rms_eta_2_5"] == pytest.approx(full["rms_eta_2_5"], rel=1e-12)
+    for key in ("f13_err_rms_last5", "f2_err_rms_last5", "l1_norm_mean_last5"):
+        assert full[key] is not None and ring[key] is None, key
+
+
+def test_log_window_saturation_metrics_cover_the_whole_flight():
+    """saturated_fraction and allocation_margin_min come from every step flown, not only
+    from the rows a log_window keeps (AFTNC saturates in its first 1.6 s)."""
+    from tiltquad.metrics import flight_metrics
+
+    out = []
+    for window in (None, 0.2):
+        plant = MujocoPlant()
+        log = simulate(plant, make_controller("aftnc", plant.params), 0.6,
+                       allocator=Allocator(plant.model), plant_name="mujoco", log_window=window)
+        out.append((log, flight_metrics(log)))
+    (full, m_full), (ring, m_ring) = out
+    assert ring.t.size == 200 and full.t.size == 601
+    assert m_full["saturated_fraction"] == pytest.approx(
+        np.mean(~full.alloc_feasible.astype(bool)), abs=1e-12)
+    assert 0.1 < m_full["saturated_fraction"] < 1
+    assert m_ring["saturated_fraction"] == pytest.approx(m_full["saturated_fraction"], abs=1e-12)
+    assert m_ring["allocation_margin_min"] == m_full["allocation_margin_min"]
+    assert m_full["allocation_margin_min"] < np.nanmin(ring.alloc_margin)  # (at the start)

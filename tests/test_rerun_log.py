@@ -453,6 +453,22 @@ def test_overwrites_existing_file(anc_log, geometry, tmp_path):
 # Summary
 
 
+def test_summarise_a_log_window_log(model, geometry, tmp_path):
+    """The time span is that of the control steps the log holds (an event at t = 0 does not
+    widen it), and the 15 s RMS is n/a because the log holds 1 s of a 16 s flight."""
+    params = vehicle_params(model)
+    log = simulate(PaperPlant(params), make_controller("anc", params), 16.0, log_window=1.0)
+    log.events.insert(0, (0.0, "WARN", "an event at the start"))
+    path = tmp_path / "ring.rrd"
+    rl.write_rrd(log, path, geometry=geometry)
+    s = rl.summarise_rrd(path)
+    assert s["steps"] == 1000
+    assert s["time_span_s"] == [pytest.approx(15.001, abs=1e-9), pytest.approx(16.0, abs=1e-9)]
+    assert s["rms_last_15s"] is None
+    assert s["events"][0] == [0.0, "WARN", "an event at the start"]
+    assert "n/a (the log holds 0.999 s)" in rl.format_summary(s)
+
+
 def test_summarise(mujoco_rrd, mujoco_log):
     log = mujoco_log
     s = rl.summarise_rrd(mujoco_rrd)

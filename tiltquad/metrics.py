@@ -11,10 +11,16 @@ The metrics object (a plain dict, JSON-ready: NaN becomes None) is the contract 
     w_c_norm_end, w_b_norm_end                  (|W_hat_c|, |W_hat_b| at the end, Frobenius)
     l1_norm_mean_last5, l2_norm_mean_last5      (mean |L1|, |L2| over the last 5 s)
     p1_lambda_min_end, p1_excited_rank_end, p2_lambda_min_end, p2_excited_rank_end
+    saturated_fraction, allocation_margin_min   (MuJoCo runs through the allocator only: the
+                                                 fraction of control steps whose demand was
+                                                 out of reach, and the least margin)
 
 A window [a, b] s is evaluated on the samples with a <= t <= b (so 5_20 of a 20 s run
-includes the last sample); a window the flight did not reach gives None. ANC has no P or L:
-those keys are None for it.
+includes the last sample); a window the flight did not reach gives None, and so does a window
+the log does not hold from its start (a ``log_window`` log keeps only the last rows). The
+"last5" keys need the log to hold the last 5 s of the flight (or all of a shorter flight).
+saturated_fraction and allocation_margin_min cover every step flown (`FlightLog.stats`), also
+with a ``log_window``. ANC has no P or L: those keys are None for it.
 """
 
 from __future__ import annotations
@@ -67,24 +73,32 @@ def flight_metrics(log: FlightLog, duration: float | None = None) -> dict[str, A
         "realtime_factor": end / log.wall_s if log.wall_s > 0 else None,
     }
     eta_err, xi_err = log.eta - log.eta_d, log.xi - log.xi_d
+    first = float(t[0]) if t.size else math.inf  # > 0 when a log_window dropped rows
     for a, b in WINDOWS:
         key = f"{a:g}_{b:g}"
-        reached = end >= min(b, requested) - 1e-9 and a < end + 1e-9
+        reached = end >= min(b, requested) - 1e-9 and a < end + 1e-9 and first <= a + 1e-9
         mask = _window(t, a, b)
         m[f"rms_eta_{key}"] = rms(eta_err, mask) if reached else None
         m[f"rms_xi_{key}"] = rms(xi_err, mask) if reached else None
-    last5 = t >= end - 5.0 - 1e-9
+    held5 = first <= max(end - 5.0, 0.0) + 1e-9
+    last5 = (t >= end - 5.0 - 1e-9) & held5
     m["f13_err_rms_last5"] = rms(log.f13_hat - log.f13_true, last5)
     m["f2_err_rms_last5"] = rms(log.f2_hat - log.f2_true, last5)
     m["w_c_norm_end"] = float(log.w_c_norm[-1])
     m["w_b_norm_end"] = float(log.w_b_norm[-1])
-    m["l1_norm_mean_last5"] = float(np.mean(log.l1_norm[last5]))
-    m["l2_norm_mean_last5"] = float(np.mean(log.l2_norm[last5]))
+    m["l1_norm_mean_last5"] = float(np.mean(log.l1_norm[last5])) if held5 else None
+    m["l2_norm_mean_last5"] = float(np.mean(log.l2_norm[last5])) if held5 else None
     for p in ("p1", "p2"):
         lam, rank = getattr(log, f"{p}_lambda_min"), getattr(log, f"{p}_rank")
         m[f"{p}_lambda_min_end"] = float(lam[-1]) if lam.size else None
         m[f"{p}_excited_rank_end"] = int(rank[-1]) if rank.size and rank[-1] >= 0 else None
     if log.alloc_margin is not None:
-        m["saturated_fraction"] = float(np.mean(~log.alloc_feasible.astype(bool)))
-        m["allocation_margin_min"] = float(np.nanmin(log.alloc_margin))
+        stats = log.stats
+        if "saturated_steps" in stats:  # every step flown (a log_window keeps fewer rows)
+            m["saturated_fraction"] = stats["saturated_steps"] / max(stats["rows_flown"], 1)
+            margin = stats["alloc_margin_min"]
+            m["allocation_margin_min"] = math.nan if margin is None else float(margin)
+        else:  # a log built by hand, without the statistics of simulate
+            m["saturated_fraction"] = float(np.mean(~log.alloc_feasible.astype(bool)))
+            m["allocation_margin_min"] = float(np.nanmin(log.alloc_margin))
     return {k: _clean(v) for k, v in m.items()}

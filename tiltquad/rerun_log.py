@@ -650,10 +650,11 @@ def summarise_rrd(path: str | os.PathLike[str]) -> dict[str, Any]:
         recording property: controller, plant, seed, dt, status, message, ... or {});
         ``entities`` (sorted entity paths, without Rerun's internal ones); ``rows``
         ({entity: temporal rows} for every ``/plots`` series); ``steps`` (rows of the tracking
-        series ``/plots/errors/eta``, or None); ``time_span_s`` ([first, last] time over all
-        temporal data, s, or None); ``final_error`` ({"eta": [3] rad, "xi": [3] m} at the last
-        row, or None each); ``rms_last_15s`` ({"window_s": [t0, t1], "eta": [3] rad,
-        "xi": [3] m} over the last `RMS_WINDOW_S` s, or None if the flight is shorter);
+        series ``/plots/errors/eta``, or None); ``time_span_s`` ([first, last] time of those
+        rows, s; without them, over all temporal data; or None); ``final_error``
+        ({"eta": [3] rad, "xi": [3] m} at the last row, or None each); ``rms_last_15s``
+        ({"window_s": [t0, t1], "eta": [3] rad, "xi": [3] m} over the last `RMS_WINDOW_S` s,
+        or None if the log holds less: a shorter flight, or a ``log_window`` log);
         ``events`` ([[t s, level, text], ...] in time order).
 
     Raises:
@@ -691,6 +692,9 @@ def summarise_rrd(path: str | os.PathLike[str]) -> dict[str, Any]:
     for key, entity in (("eta", ERROR_ETA), ("xi", ERROR_XI)):
         errors[key] = _series_from_chunks(by_entity.get(entity, []))
     final = {key: (v[-1].tolist() if v.size else None) for key, (t, v) in errors.items()}
+    steps_t = errors["eta"][0]
+    if steps_t.size:  # the control steps; events and the scene may start earlier
+        t_min, t_max = int(steps_t.min()), int(steps_t.max())
     rms = None
     if t_min is not None and (t_max - t_min) >= RMS_WINDOW_S * 1e9 - 1:
         start = t_max - int(round(RMS_WINDOW_S * 1e9))
@@ -781,7 +785,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"  RMS {w[0]:.3f} .. {w[1]:.3f} s: η − η_d {vec(rms.get('eta'), 'rad')}, "
                      f"ξ − ξ_d {vec(rms.get('xi'), 'm')}")
     else:
-        lines.append(f"  RMS over the last {RMS_WINDOW_S:g} s: n/a (flight shorter)")
+        held = f"{span[1] - span[0]:.3f} s" if span else "no control steps"
+        lines.append(f"  RMS over the last {RMS_WINDOW_S:g} s: n/a (the log holds {held})")
     rows = summary.get("rows") or {}
     lines.append(f"  series ({len(rows)}):")
     width = max((len(k) for k in rows), default=0)
