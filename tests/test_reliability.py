@@ -9,6 +9,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -18,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltquad import cli
+from tiltquad import _record, cli
+from tiltquad import sim as sim_module
 from tiltquad.allocation import Allocator
 from tiltquad.control import make_controller
+from tiltquad.control.gains import RotationalGains
 from tiltquad.faults import (
     FaultSchedule,
     Gust,
@@ -153,6 +156,15 @@ RULES = [
     ("gust-interval", ["fly", "--gust", "1,0,0@2-1"],
      "argument --gust: Gust.t1 must be after Gust.t0, got t0 = 2 s, t1 = 1 s"),
     ("gust-finite", ["fly", "--gust", "nan,0,0@1-2"], "gust force: 'nan' is not finite"),
+    ("duration-below-one-step", ["fly", "--plant", "paper", "--duration", "1e-9"],
+     "--duration: duration 1e-09 s is shorter than one control period (0.001 s)"),
+    ("duration-log-too-big", ["fly", "--duration", "1e12"],
+     "--duration: a log of 1000000000000001 rows (1e+12 s at 0.001 s a step) needs about"),
+    ("check-trajectory-with-wrench", ["allocate", "--check-trajectory", "paper", "--force",
+                                      "0", "0", "10"],
+     "--check-trajectory checks the paper's reference wrenches; it takes no --force"),
+    ("torque-without-force", ["allocate", "--torque", "0", "0", "1"],
+     "allocate needs --force FX FY FZ (and --torque) or --check-trajectory"),
 ]
 
 
@@ -332,6 +344,62 @@ def test_runaway_error_stops_the_run(params):
     log = simulate(plant, make_controller("anc", params), 1.0)
     assert log.status == "diverged" and log.t.size == 1
     assert log.message.startswith("tracking error 199 beyond 100.0 at t = 0.000 s")
+
+
+def test_a_blow_up_past_the_singularity_is_a_runaway_not_a_singularity(params):
+    """A gain of 1e6 throws the pitch far past pi/2 within one step: the tracking error is
+    beyond RUNAWAY_ERROR, checked first, so the run 'diverged' (not 'singularity' with the
+    false "within 0.05 rad of the singularity"); a pitch just past pi/2 is still a singularity,
+    and its message says it was passed."""
+    rot = RotationalGains(k1=(1e6, 1e6, 1e6))
+    log = simulate(PaperPlant(params), make_controller("aftnc", params, rotational_gains=rot),
+                   0.5)
+    assert log.status == "diverged", log.message
+    assert log.message.startswith("tracking error") and abs(log.eta[-1, 1]) > math.pi / 2
+    status, message = sim_module._stop(_record.SINGULAR, 1.6, 0.25)
+    assert status == "singularity"
+    assert message == "pitch +1.600 rad past the Euler singularity at +-pi/2, t = 0.250 s"
+    assert "within 0.05 rad of" in sim_module._stop(_record.SINGULAR, -1.53, 0.25)[1]
+
+
+def test_simulate_checks_duration_seed_and_memory(params, monkeypatch):
+    plant, ctrl = PaperPlant(params), make_controller("anc", params)
+    with pytest.raises(ValueError, match=r"duration 0.0004 s is shorter than one control"):
+        simulate(plant, ctrl, 4e-4)
+    for seed in (-1, 1.5, True, "x"):
+        with pytest.raises(ValueError, match=f"seed must be a non-negative integer, got "
+                                             f"{re.escape(repr(seed))}"):
+            simulate(plant, ctrl, 0.01, seed=seed)
+    monkeypatch.setattr(sim_module, "_physical_memory", lambda: 10**9)  # 1 GB
+    rows = 10**9 // sim_module.PEAK_BYTES_PER_ROW  # the most that fit
+    assert sim_module.log_rows((rows - 1) * 1e-3, 1e-3) == (rows - 1, rows)
+    with pytest.raises(ValueError, match=r"needs about 1 GB, more than this machine's 1 GB: "
+                                         r"keep only the last seconds of it with log_window"):
+        sim_module.log_rows(rows * 1e-3, 1e-3)
+    assert sim_module.log_rows(rows * 1e-3, 1e-3, log_window=10.0) == (rows, 10000)
+
+
+def test_simulate_names_the_plant_it_flies(params):
+    assert simulate(PaperPlant(params), make_controller("anc", params), 0.01).plant == "paper"
+    plant = MujocoPlant()
+    log = simulate(plant, make_controller("anc", plant.params), 0.01,
+                   allocator=Allocator(plant.model))
+    assert log.plant == "mujoco"
+    assert simulate(PaperPlant(params), make_controller("anc", params), 0.01,
+                    plant_name="rig").plant == "rig"
+
+
+def test_a_reader_leaving_the_pipe_does_not_fail_the_run(tmp_path):
+    """`tiltquad fly | head -1`, with a reader that is gone before the first line (`true`):
+    the run still writes its metrics and exits 0, without a BrokenPipeError."""
+    metrics = tmp_path / "m.json"
+    proc = subprocess.run(
+        f"{shlex.quote(sys.executable)} -m tiltquad.cli fly --plant paper --duration 0.2 "
+        f"--metrics {shlex.quote(str(metrics))} | true; exit ${{PIPESTATUS[0]}}",
+        shell=True, executable="/bin/bash", capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "BrokenPipe" not in proc.stderr and "error" not in proc.stderr, proc.stderr
+    assert json.loads(metrics.read_text())["status"] == "completed"
 
 
 def test_no_nan_reaches_data_ctrl():

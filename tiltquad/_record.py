@@ -33,8 +33,9 @@ def record_step(j, xi, xi_dot, eta, eta_dot, seen_xi, seen_eta, rot, tra, eta_lo
     output buffers (23,).
 
     Returns (code, value): OK; NON_FINITE (a state or command entry is NaN or inf);
-    SINGULAR (|theta| > pitch_limit, value theta); RUNAWAY (a tracking error beyond
-    ``runaway``, value the largest |error|), checked in that order."""
+    RUNAWAY (a tracking error beyond ``runaway``, value the largest |error|); SINGULAR
+    (|theta| > pitch_limit, value theta), checked in that order: a state that blew up past
+    the singularity within one step is a runaway, not a singularity approached."""
     total = 0.0
     err = 0.0
     for i in range(3):
@@ -61,8 +62,8 @@ def record_step(j, xi, xi_dot, eta, eta_dot, seen_xi, seen_eta, rot, tra, eta_lo
         l2[j] = tra[OUT_LNORM]
     if not math.isfinite(total):  # NaN and inf propagate into the sum
         return NON_FINITE, total
-    if abs(eta[1]) > pitch_limit:
-        return SINGULAR, eta[1]
     if err > runaway:
         return RUNAWAY, err
+    if abs(eta[1]) > pitch_limit:
+        return SINGULAR, eta[1]
     return OK, 0.0

@@ -16,7 +16,10 @@ FLIGHT OPTIONS: [--duration S] [--dt S] [--seed N] [--model F.xml] [--gain KEY=V
 Exit codes: 0 the flight(s) completed; 1 a flight stopped early (diverged, singularity, floor:
 the message says when and why; its outputs are still written, but never over an existing
 file, see `flight_output`); 2 a usage error; 3 the run failed with an unexpected error (files
-being written are left as they were); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
+being written are left as they were); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM);
+141 the reader of the standard error went away. When the reader of the standard output goes
+away (``tiltquad fly | head -1``), the rest of the output is dropped and the run still writes
+its files and exits with its own code.
 """
 
 from __future__ import annotations
@@ -47,10 +50,11 @@ from .io import check_folder as _check_folder
 from .io import check_writable as _check_writable
 from .io import write_json
 from .metrics import flight_metrics
-from .sim import FlightLog, simulate
+from .sim import FlightLog, log_rows, simulate
 
 PLANTS = ("mujoco", "paper")
 EXIT_COMPLETED, EXIT_STOPPED, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a program killed by it
 #: Gain groups of ``--gain GROUP.NAME=VALUE``: the rotational (Table 1) and translational
 #: (Table 2) gains of both controllers.
 GAIN_GROUPS = {"rot": RotationalGains, "tra": TranslationalGains}
@@ -246,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     alloc.add_argument("--force", type=_finite, nargs=3, metavar=("FX", "FY", "FZ"),
                        help="body force about the centre of mass, N")
     alloc.add_argument("--torque", type=_finite, nargs=3, metavar=("TX", "TY", "TZ"),
-                       default=[0.0, 0.0, 0.0], help="body torque, N m")
+                       help="body torque, N m (default 0 0 0)")
     alloc.add_argument("--json", action="store_true", help="print the answer as JSON")
     alloc.add_argument("--check-trajectory", choices=("paper",),
                        help="check the wrench the paper's 6-DOF reference needs, instant by "
@@ -350,6 +354,10 @@ def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
     if floor is None and getattr(args, "fail_rotor", None) and args.plant == "mujoco":
         floor = FAULT_LIFT_FLOOR  # the default with a rotor failure; none otherwise
     plant, allocator = make_plant(args.plant, model=args.model, dt=args.dt, lift_floor=floor)
+    try:  # too short for one step, or a log too big for this machine
+        log_rows(args.duration, plant.dt, getattr(args, "log_window", None))
+    except ValueError as exc:
+        raise UsageError(f"--duration: {exc}") from None
     try:
         ctrl = make_controller(controller, plant.params, dt=plant.dt, seed=args.seed,
                                rotational_gains=rot, translational_gains=tra)
@@ -514,7 +522,13 @@ def cmd_allocate(args: argparse.Namespace) -> int:
     )
     from .model import load_model
 
-    if args.check_trajectory is None and args.force is None:
+    if args.check_trajectory is not None:
+        given = [flag for flag, value in (("--force", args.force), ("--torque", args.torque),
+                                          ("--json", args.json or None)) if value is not None]
+        if given:
+            raise UsageError(f"--check-trajectory checks the paper's reference wrenches; it "
+                             f"takes no {', '.join(given)}")
+    elif args.force is None:
         raise UsageError("allocate needs --force FX FY FZ (and --torque) or --check-trajectory")
     model = load_model()
     allocator = Allocator(model)
@@ -525,7 +539,7 @@ def cmd_allocate(args: argparse.Namespace) -> int:
         print("checked every 1 ms over 20 s:")
         print(format_report(report))
         return 0
-    answer = allocator.allocate(np.array(args.force + args.torque))
+    answer = allocator.allocate(np.array(args.force + (args.torque or [0.0, 0.0, 0.0])))
     if args.json:
         print(json.dumps(to_json(answer)))
     else:
@@ -586,6 +600,43 @@ _TERMINATED_TEXT = "tiltquad: terminated (files being written were left as they 
 _TERMINATE_REQUESTED = [False]
 
 
+class _QuietPipe:
+    """Standard output that survives its reader going away (``tiltquad fly | head -1``): the
+    first BrokenPipeError sends the rest to /dev/null, so the run still writes its files and
+    exits with its own code instead of failing on a print."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.gone = False
+
+    def _drop(self) -> None:
+        self.gone = True
+        try:  # also the interpreter's own flush at exit
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError, AttributeError):  # a stream without a file (tests)
+            pass
+
+    def write(self, text: str) -> int:
+        if not self.gone:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._drop()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._drop()
+
+    def __getattr__(self, name: str) -> Any:  # isatty, fileno, encoding ...
+        return getattr(self._stream, name)
+
+
 class _NumbaCompiling(numba_event.Listener):
     """Counts the nesting of numba's compiler lock (compiling kernels on first use)."""
 
@@ -640,6 +691,8 @@ def main(argv: list[str] | None = None) -> int:
     in_main_thread = threading.current_thread() is threading.main_thread()
     _TERMINATE_REQUESTED[0] = False
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
+    stdout = sys.stdout
+    sys.stdout = _QuietPipe(stdout)
     try:
         args = build_parser().parse_args(
             _join_signed_values(list(sys.argv[1:] if argv is None else argv)))
@@ -653,6 +706,8 @@ def main(argv: list[str] | None = None) -> int:
         print("tiltquad: interrupted (files being written were left as they were)",
               file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stderr went away: nothing left to tell
+        return EXIT_BROKEN_PIPE
     except _Terminated:
         print(_TERMINATED_TEXT, file=sys.stderr)
         return 143
@@ -665,6 +720,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return EXIT_FAILED
     finally:
+        sys.stdout.flush()
+        sys.stdout = stdout
         if in_main_thread:
             signal.signal(signal.SIGTERM, previous)
 

@@ -2,11 +2,11 @@
 of the plant, recorded into a `FlightLog`.
 
 Exit statuses: ``completed``; ``diverged`` (a non-finite state or command, or a tracking error
-beyond `RUNAWAY_ERROR`); ``singularity`` (|theta| within `SINGULARITY_MARGIN` of pi/2, where
-eq. (2) and the paper's controllers break down); ``floor`` (the MuJoCo vehicle touched the
-ground). Each gives the time and the cause in ``FlightLog.message`` and a last event. Whatever
-was recorded up to the exit is kept; a logged row that holds a non-finite value (the state at
-the step that diverged) is reported as an ERROR event naming the fields.
+beyond `RUNAWAY_ERROR`, checked first); ``singularity`` (|theta| within `SINGULARITY_MARGIN` of
+pi/2 or past it, where eq. (2) and the paper's controllers break down); ``floor`` (the MuJoCo
+vehicle touched the ground). Each gives the time and the cause in ``FlightLog.message`` and a
+last event. Whatever was recorded up to the exit is kept; a logged row that holds a non-finite
+value (the state at the step that diverged) is reported as an ERROR event naming the fields.
 
 Faults (`tiltquad.faults.FaultSchedule`, ``simulate(..., faults=...)``) act from the first
 control step at or after their time and are logged as WARN events. Long flights can keep only
@@ -22,6 +22,8 @@ every step here).
 from __future__ import annotations
 
 import math
+import numbers
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -32,7 +34,7 @@ from threadpoolctl import threadpool_limits
 from . import _flight, _record, frames
 from .control import SixDofController
 from .faults import NOISE_STREAM, FaultSchedule, Gust, RotorFailure, SensorNoise, StuckJoint
-from .plants import Plant, true_f2, true_f13
+from .plants import PaperPlant, Plant, true_f2, true_f13
 from .state import State, Wrench
 from .trajectories import PAPER_REFERENCE, Reference
 
@@ -47,6 +49,11 @@ EXCITATION_EVERY = 100
 #: At most this many allocation saturation changes are listed as events; later ones are
 #: counted, and the count is reported at the exit (keeps the event list bounded).
 SATURATION_EVENTS_MAX = 200
+#: Peak memory of a flight per logged row, bytes, with a margin: the FlightLog's arrays take
+#: 665 B a row in a MuJoCo flight; measured on a 60 s ANC flight, the peak RSS grows by 1744 B
+#: a row over the flight and its true-value series and by 2283 B with the .rrd write. `log_rows`
+#: refuses a log that will not fit in the machine's physical memory.
+PEAK_BYTES_PER_ROW = 3300
 
 
 @dataclass
@@ -137,6 +144,47 @@ def _alloc(n: int, width: int | None = 3) -> np.ndarray:
     return np.full((n, width) if width else n, np.nan)
 
 
+def _physical_memory() -> int | None:
+    """This machine's physical memory, bytes (None where the OS does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def log_rows(duration: float, dt: float, log_window: float | None = None) -> tuple[int, int]:
+    """The control steps of a ``duration`` s flight at period ``dt`` s and the rows its log
+    keeps (all steps + 1, or the last ``log_window`` s).
+
+    Raises:
+        ValueError: a duration or log window that is not a positive number of seconds, a
+            duration shorter than one control period, or a log whose peak memory
+            (`PEAK_BYTES_PER_ROW` a row) exceeds this machine's physical memory; the message
+            names the value and suggests ``log_window``.
+    """
+    def seconds(v: Any) -> bool:
+        return (isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                and v > 0)
+
+    if not seconds(duration):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    if log_window is not None and not seconds(log_window):
+        raise ValueError(f"log_window must be a positive number of seconds, got {log_window!r}")
+    steps = int(round(duration / dt))
+    if steps < 1:
+        raise ValueError(f"duration {duration:g} s is shorter than one control period "
+                         f"({dt:g} s)")
+    n = steps + 1
+    size = n if log_window is None else max(2, min(n, int(round(log_window / dt))))
+    need, ram = size * PEAK_BYTES_PER_ROW, _physical_memory()
+    if ram is not None and need > ram:
+        raise ValueError(
+            f"a log of {size} rows ({duration:g} s at {dt:g} s a step) needs about "
+            f"{need / 1e9:.3g} GB, more than this machine's {ram / 1e9:.3g} GB: keep only the "
+            "last seconds of it with log_window (tiltquad fly --log-window S)")
+    return steps, size
+
+
 def simulate(
     plant: Plant,
     controller: SixDofController,
@@ -145,7 +193,7 @@ def simulate(
     reference: Reference = PAPER_REFERENCE,
     allocator: Any = None,
     seed: int = 0,
-    plant_name: str = "paper",
+    plant_name: str | None = None,
     progress: Callable[[int], None] | None = None,
     faults: FaultSchedule | None = None,
     log_window: float | None = None,
@@ -160,6 +208,10 @@ def simulate(
     period. ``progress`` is called with the number of steps done every 1000 steps.
 
     Args:
+        seed: seed of the sensor noise (`tiltquad.faults.SensorNoise`), an integer >= 0;
+            recorded in the log.
+        plant_name: the plant's name in the log and metrics; default "mujoco" for a
+            `MujocoPlant`, "paper" for a `PaperPlant`, else the plant's class name.
         faults: faults to inject (`tiltquad.faults`); each is logged as an event. Rotor
             failures are passed to the allocator (``failed=``) from their time on.
         log_window: keep only the last ``log_window`` s of rows (a ring buffer; memory bounded
@@ -174,27 +226,31 @@ def simulate(
         A `FlightLog` whose status says how the run ended (module docstring).
 
     Raises:
-        ValueError: a non-positive duration or log window, different control periods, an
-            allocator without a MuJoCo plant, or a fault that does not apply to this plant or
-            starts after the flight (the message names it). Nothing has run then.
+        ValueError: a duration or log window that `log_rows` refuses (not positive, shorter
+            than a control period, or a log too big for this machine's memory), different
+            control periods, a negative or non-integer seed, an allocator without a MuJoCo
+            plant, or a fault that does not apply to this plant or starts after the flight
+            (the message names it). Nothing has run then.
     """
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     if not math.isclose(controller.dt, plant.dt, rel_tol=1e-12):
         raise ValueError(
             f"controller period {controller.dt} s differs from the plant's {plant.dt} s"
         )
-    if log_window is not None and not (math.isfinite(log_window) and log_window > 0):
-        raise ValueError(f"log_window must be a positive number of seconds, got {log_window!r}")
+    dt = plant.dt
+    steps, size = log_rows(duration, dt, log_window)
+    n = steps + 1
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     mujoco_run = hasattr(plant, "achieved_wrench")
+    if plant_name is None:
+        plant_name = ("mujoco" if mujoco_run else "paper" if isinstance(plant, PaperPlant)
+                      else type(plant).__name__)
+    elif not isinstance(plant_name, str):
+        raise ValueError(f"plant_name must be a string, got {plant_name!r}")
     if allocator is not None and not mujoco_run:
         raise ValueError("an allocator needs a MuJoCo plant (the paper plant takes wrenches)")
     faults = faults if faults is not None else FaultSchedule()
     faults.check(plant, allocator, duration)
-    dt = plant.dt
-    steps = int(round(duration / dt))
-    n = steps + 1
-    size = n if log_window is None else max(2, min(n, int(round(log_window / dt))))
     ne = n // EXCITATION_EVERY + 1 if size == n else size // EXCITATION_EVERY + 2
     vec3 = ("eta", "eta_d", "eta_dot", "xi", "xi_d", "xi_dot", "alpha1", "alpha1_dot",
             "alpha2_dot", "force", "torque", "f13_hat", "f13_true", "f2_hat", "f2_true")
@@ -596,8 +652,8 @@ def _stop(code: int, value: float, t: float) -> tuple[str, str]:
     if code == _record.NON_FINITE:
         return "diverged", f"non-finite state or command at t = {t:.3f} s"
     if code == _record.SINGULAR:
+        where = (f"within {SINGULARITY_MARGIN} rad of" if abs(value) < math.pi / 2
+                 else "past")  # (crossed within one step)
         return "singularity", (
-            f"pitch {value:+.3f} rad within {SINGULARITY_MARGIN} rad of the Euler singularity "
-            f"at t = {t:.3f} s"
-        )
+            f"pitch {value:+.3f} rad {where} the Euler singularity at +-pi/2, t = {t:.3f} s")
     return "diverged", f"tracking error {value:.3g} beyond {RUNAWAY_ERROR} at t = {t:.3f} s"
