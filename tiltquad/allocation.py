@@ -590,6 +590,9 @@ class _Problem:
         return self.rate_qps
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _is_real(value: object) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
@@ -743,6 +746,8 @@ class Allocator:
             the air when the demand is out of reach; feasible demands are unaffected.
 
     Raises:
+        TypeError: ``model_or_geometry`` is neither a ``mujoco.MjModel`` nor a
+            ``RotorGeometry`` (a path: load it with `tiltquad.model.load_model`).
         ValueError: a negative or non-finite ``tilt_margin``, one that leaves no tilt range, a
             ``thrust_min`` outside [0, rho T_max), an unknown rotor index in ``failed``, an
             unknown ``ball_facets``, a non-positive ``tolerance`` / negative ``hold_thrust``, a
@@ -767,6 +772,12 @@ class Allocator:
         dt: float = 1e-3,
         lift_floor: float | None = None,
     ) -> None:
+        if not isinstance(model_or_geometry, (mujoco.MjModel, RotorGeometry)):
+            raise TypeError(
+                "model_or_geometry must be a mujoco.MjModel or a RotorGeometry, got "
+                f"{type(model_or_geometry).__name__} {model_or_geometry!r}; load an MJCF file "
+                "with tiltquad.model.load_model(path)"
+            )
         geometry = (
             model_or_geometry
             if isinstance(model_or_geometry, RotorGeometry)
@@ -971,11 +982,18 @@ class Allocator:
             An :class:`Allocation`; its commands are always finite and within limits.
 
         Raises:
+            TypeError: the wrench is complex (its imaginary part would be dropped).
             ValueError: the wrench is not 6 numbers, or a component is NaN or infinite (the
                 message names it), or ``failed`` names an unknown rotor, or ``up`` is not 3
                 finite numbers with a nonzero norm.
         """
-        w = np.array(wrench, dtype=float)
+        if type(wrench) is np.ndarray and wrench.dtype is _FLOAT64:
+            w = wrench.copy()  # the hot path (faster than np.array(wrench, dtype=float))
+        else:
+            raw = np.asarray(wrench)  # a list of complex numbers becomes a complex array
+            if raw.dtype.kind == "c":
+                raise TypeError(f"wrench must be real (N, N m), got complex {raw.tolist()}")
+            w = np.array(raw, dtype=float)
         if w.shape != (6,):
             raise ValueError(f"wrench must have shape (6,) = [u; tau_b], got shape {w.shape}")
         wl = w.tolist()
@@ -1779,10 +1797,15 @@ def check_trajectory(
         The :class:`TrajectoryReport`.
 
     Raises:
+        TypeError: ``times`` or ``wrenches`` is complex (its imaginary part would be dropped).
         ValueError: shapes do not match, or a wrench is not finite (names instant and component).
     """
-    t = np.asarray(times, dtype=float)
-    w = np.asarray(wrenches, dtype=float)
+    t, w = np.asarray(times), np.asarray(wrenches)
+    for name, raw in (("times", t), ("wrenches", w)):
+        if raw.dtype.kind == "c":
+            raise TypeError(f"{name} must be real, got a {raw.dtype} array of shape {raw.shape}")
+    t = np.asarray(t, dtype=float)
+    w = np.asarray(w, dtype=float)
     if t.ndim != 1 or t.size == 0 or w.shape != (t.size, 6):
         raise ValueError(f"need times (N,) and wrenches (N, 6), got {t.shape} and {w.shape}")
     failed_set = None if failed is None else frozenset(failed)

@@ -76,6 +76,7 @@ from .model import (
     vehicle_params,
     wrench_map,
 )
+from .plants import _initial_vector
 from .state import State, VehicleParams, Wrench
 from .uncertainty import Sinusoids, Uncertainty
 
@@ -330,9 +331,10 @@ class MujocoPlant:
         dt: control period, s; an integer multiple of the model's ``opt.timestep``.
         scene: load ``scene.xml`` (with the floor 1.5 m below the origin) rather than the
             vehicle alone. Only with ``model=None``.
-        xi0: initial position of the centre of mass, world frame, shape (3,), m (default 0).
-        eta0: initial ZYX Euler angles, shape (3,), rad (default 0). Velocities start at zero,
-            the gimbals at zero tilt and the rotors at hover thrust (settled lag).
+        xi0: initial position of the centre of mass, world frame, shape (3,), finite, m
+            (default 0).
+        eta0: initial ZYX Euler angles, shape (3,), finite, rad (default 0). Velocities start
+            at zero, the gimbals at zero tilt and the rotors at hover thrust (settled lag).
         strict: also raise `PhysicsError` on any other new MuJoCo warning (contact buffer full,
             bad inertia, bad ctrl ...) after each physics step, as dm_control does. Divergence
             always raises.
@@ -369,10 +371,13 @@ class MujocoPlant:
             planes, explicit pairs, flexes or possibly self-colliding vehicle geoms).
 
     Raises:
-        ValueError: dt is not a positive integer multiple of the timestep (the message names
-            both); ``model`` given together with ``massless_tilt=True`` (``scene`` is ignored
-            then); the model has no free joint on the core; the inertia varies but the core
-            body's inertia is not diagonal in its frame or the body is "simple" (runtime
+        TypeError: ``model`` is not None or a ``mujoco.MjModel`` (a path: load it with
+            `tiltquad.model.load_model`); ``xi0`` or ``eta0`` is not real numbers.
+        ValueError: ``xi0`` or ``eta0`` is not of shape (3,) or not finite (before anything
+            is loaded); dt is not a positive integer multiple of the timestep (the message
+            names both); ``model`` given together with ``massless_tilt=True`` (``scene`` is
+            ignored then); the model has no free joint on the core; the inertia varies but the
+            core body's inertia is not diagonal in its frame or the body is "simple" (runtime
             inertia writes ignored).
     """
 
@@ -390,6 +395,13 @@ class MujocoPlant:
         physics_only: bool | None = None,
         gate_contacts: bool = True,
     ) -> None:
+        if model is not None and not isinstance(model, mujoco.MjModel):
+            raise TypeError(
+                f"model must be a mujoco.MjModel or None, got {type(model).__name__} {model!r}; "
+                "load an MJCF file with tiltquad.model.load_model(path)"
+            )
+        x0 = _initial_vector("xi0", xi0)
+        eta = _initial_vector("eta0", eta0)
         if physics_only is None:
             physics_only = model is None
         if model is None:
@@ -519,8 +531,7 @@ class MujocoPlant:
         self._work = w
         self._out = np.empty(15)
 
-        self._x0 = np.zeros(3) if xi0 is None else np.array(xi0, dtype=float).reshape(3)
-        eta = np.zeros(3) if eta0 is None else np.array(eta0, dtype=float).reshape(3)
+        self._x0 = x0
         self._quat0 = frames.euler_to_quat(eta)
         self.reset()
 

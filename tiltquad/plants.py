@@ -77,6 +77,31 @@ def _body_rates(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
                      -sf * dtheta + cf * ct * dpsi])
 
 
+def _initial_vector(name: str, value: Any) -> np.ndarray:
+    """``value`` (xi0 or eta0 of a plant) as a new float array (3,), zeros for None.
+
+    Raises:
+        TypeError: not real numbers (complex, bool, strings ...); the message names it.
+        ValueError: not shape (3,), or not finite (a None entry is NaN); the message names it
+            and shows the value on one line.
+    """
+    if value is None:
+        return np.zeros(3)
+    shown = value.tolist() if isinstance(value, np.ndarray) else value  # one line
+    try:
+        raw = np.asarray(value)
+        out = np.array(raw, dtype=float) if raw.dtype.kind in "iufO" else None
+    except (TypeError, ValueError):
+        out = None
+    if out is None:
+        raise TypeError(f"{name} must be 3 real numbers, got {shown!r}")
+    if out.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got shape {out.shape}: {shown!r}")
+    if not all(map(math.isfinite, out.tolist())):
+        raise ValueError(f"{name} must be finite, got {shown!r}")
+    return out
+
+
 def _columns(s: Sinusoids) -> np.ndarray:
     """Per axis (mean, amplitude, omega, phase), shape (3, 4)."""
     return np.ascontiguousarray(
@@ -91,8 +116,13 @@ class PaperPlant:
         uncertainty: true time-varying inertia and damping (Tables 1 and 2 by default).
         dt: control period, s (1 ms: the paper's filters have l = 10 ms).
         substeps: RK4 steps per control period.
-        xi0, eta0: initial position (m) and Euler angles (rad), shape (3,); velocities start
-            at zero (Sect. 4).
+        xi0, eta0: initial position (m) and Euler angles (rad), shape (3,), finite (None:
+            zeros); velocities start at zero (Sect. 4).
+
+    Raises:
+        ValueError: ``dt`` not positive, ``substeps`` not a positive integer, ``xi0`` or
+            ``eta0`` not of shape (3,) or not finite (the message names the value).
+        TypeError: ``xi0`` or ``eta0`` not real numbers.
     """
 
     def __init__(
@@ -109,6 +139,8 @@ class PaperPlant:
             raise ValueError(f"dt must be positive, got {dt}")
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
+        xi0 = _initial_vector("xi0", xi0)
+        eta0 = _initial_vector("eta0", eta0)
         self.params = params
         self.uncertainty = unc = uncertainty if uncertainty is not None else Uncertainty()
         # The constants of the compiled right-hand side (`_kernels.paper_rhs`).
@@ -120,10 +152,8 @@ class PaperPlant:
         self.dt = float(dt)
         self.substeps = int(substeps)
         self._x0 = np.zeros(12)
-        if xi0 is not None:
-            self._x0[0:3] = xi0
-        if eta0 is not None:
-            self._x0[6:9] = eta0
+        self._x0[0:3] = xi0
+        self._x0[6:9] = eta0
         self.reset()
 
     def reset(self) -> State:

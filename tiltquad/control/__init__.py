@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numpy as np
+
 from ..state import State, VehicleParams, Wrench
 from ..trajectories import Reference
 from .aftnc import RotationalAFTNC, TranslationalAFTNC
@@ -87,13 +89,39 @@ def make_controller(
     translational_gains: TranslationalGains | None = None,
     fast: bool = True,
 ) -> SixDofController:
-    """Build the 6-DOF 'aftnc' or 'anc' controller with Table 1/2 gains unless given."""
+    """Build the 6-DOF 'aftnc' or 'anc' controller (Sect. 4).
+
+    Args:
+        name: ``"aftnc"`` (Sect. 3.3-3.4) or ``"anc"`` (the baselines (49), (50)).
+        params: nominal vehicle parameters (mass m_v, kg; gravity, shape (3,), m/s^2; the
+            translational subsystem uses them), e.g. ``plant.params``.
+        dt: control period, s, > 0.
+        seed: integer >= 0 (Python or numpy) seeding the RBF centres of both subsystems.
+        rotational_gains, translational_gains: Table 1 / Table 2 when None.
+        fast: AFTNC only: the low-rank P scheme (True) or the dense oracle (False).
+
+    Returns:
+        A `SixDofController`: ``update(state, reference)`` gives a `ControlOutput` whose
+        wrench is the body force u (3,), N, and body torque tau_b (3,), N m.
+
+    Raises:
+        ValueError: ``name`` is not one of `CONTROLLERS`, ``seed`` is negative, or ``dt`` is
+            not positive.
+        TypeError: ``params`` is not a `VehicleParams`, or ``seed`` is not an integer (bool
+            excluded).
+    """
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+    if not isinstance(params, VehicleParams):
+        raise TypeError(f"params must be a VehicleParams (e.g. plant.params), got {params!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an integer >= 0, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if name == "aftnc":
         rot = RotationalAFTNC(rotational_gains, dt, seed=seed, fast=fast)
         tra = TranslationalAFTNC(params, translational_gains, dt, seed=seed, fast=fast)
-    elif name == "anc":
+    else:
         rot = RotationalANC(rotational_gains, dt, seed=seed)
         tra = TranslationalANC(params, translational_gains, dt, seed=seed)
-    else:
-        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
     return SixDofController(name, rot, tra)
