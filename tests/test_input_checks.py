@@ -270,3 +270,15 @@ def test_check_trajectory_rejects_complex_input(allocator: Allocator) -> None:
     with pytest.raises(TypeError, match=r"^times must be real, got a complex128 array"):
         check_trajectory(allocator, times + 0j, wrenches)
     assert check_trajectory(allocator, times, wrenches).feasible.all()
+
+
+@pytest.mark.parametrize("field", ["servo", "push", "rotor_speed"])
+@pytest.mark.parametrize("make", [np.array, list], ids=["ndarray", "list"])
+def test_actuator_command_rejects_complex_values(field: str, make) -> None:
+    """np.array(x, dtype=float) would drop the imaginary part: refused, naming the field."""
+    from tiltquad.mujoco_plant import ActuatorCommand
+
+    values = {"servo": [0.1, 0, 0, 0], "push": [0.0] * 4, "rotor_speed": [500.0] * 4}
+    values[field] = make([values[field][0] + 1j] + list(values[field][1:]))
+    with pytest.raises(ValueError, match=rf"ActuatorCommand\.{field} must be real"):
+        ActuatorCommand(**values)

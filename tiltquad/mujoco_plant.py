@@ -170,6 +170,8 @@ class ActuatorCommand:
         isfinite = math.isfinite
         for name in ("servo", "push", "rotor_speed"):
             raw = getattr(self, name)
+            if np.asarray(raw).dtype.kind == "c":  # np.array(..., float) drops the imaginary part
+                raise ValueError(f"ActuatorCommand.{name} must be real, got {raw!r}")
             try:
                 value = np.array(raw, dtype=float)
             except (TypeError, ValueError) as err:
