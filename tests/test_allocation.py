@@ -31,7 +31,7 @@ from tiltquad.allocation import (
     paper_reference_wrenches,
     to_json,
 )
-from tiltquad.model import load_model, rotor_geometry, thrust_vectors_from_angles, vehicle_params
+from tiltquad.model import rotor_geometry, thrust_vectors_from_angles, vehicle_params
 from tiltquad.plants import PaperPlant
 from tiltquad.state import Wrench
 from tiltquad.trajectories import PAPER_REFERENCE
@@ -41,16 +41,6 @@ FORWARD_RTOL = 1e-6  # issue acceptance 1
 FALSE_INFEASIBLE_MAX = 0.05  # issue acceptance 2
 ORACLE_BAND = 1e-6  # N: oracle slacks within this of 0 are too close to call
 ANGLE_ATOL = 1e-12  # rad: commands within their ranges up to this
-
-
-@pytest.fixture(scope="module")
-def model() -> mujoco.MjModel:
-    return load_model()
-
-
-@pytest.fixture(scope="module")
-def allocator(model: mujoco.MjModel) -> Allocator:
-    return Allocator(model)
 
 
 def hover_wrench(model: mujoco.MjModel) -> np.ndarray:

@@ -14,7 +14,7 @@ import pytest
 import tiltquad.mujoco_plant as mujoco_plant_module
 from tiltquad.allocation import Allocator, check_trajectory
 from tiltquad.control import make_controller
-from tiltquad.model import MODEL_DIR, load_model, rotor_geometry
+from tiltquad.model import MODEL_DIR, rotor_geometry
 from tiltquad.mujoco_plant import MujocoPlant
 from tiltquad.plants import PaperPlant
 from tiltquad.state import VehicleParams
@@ -25,16 +25,6 @@ NON_FINITE = [math.nan, math.inf, -math.inf]
 WRONG_SHAPE = [[0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [[0.0, 0.0, 0.0]], 0.5]
 NOT_REAL = [[1j, 0.0, 0.0], np.array([1.0, 0.0, 0.0], dtype=complex), ["a", "b", "c"],
             [True, False, True], [object(), 0.0, 0.0]]
-
-
-@pytest.fixture(scope="module")
-def model() -> mujoco.MjModel:
-    return load_model()
-
-
-@pytest.fixture(scope="module")
-def allocator(model: mujoco.MjModel) -> Allocator:
-    return Allocator(model)
 
 
 @pytest.fixture()

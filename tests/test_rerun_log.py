@@ -15,7 +15,7 @@ from rerun.chunk import RrdReader
 from tiltquad import frames
 from tiltquad import rerun_log as rl
 from tiltquad.control import make_controller
-from tiltquad.model import load_model, rotor_geometry, vehicle_params
+from tiltquad.model import rotor_geometry, vehicle_params
 from tiltquad.plants import PaperPlant
 from tiltquad.sim import FlightLog, simulate
 
@@ -24,11 +24,6 @@ RERUN = Path(sys.executable).with_name("rerun")
 
 # --------------------------------------------------------------------------------------------
 # Fixtures
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
 
 
 @pytest.fixture(scope="module")
