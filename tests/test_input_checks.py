@@ -14,12 +14,11 @@ import pytest
 import tiltquad.mujoco_plant as mujoco_plant_module
 from tiltquad.allocation import Allocator, check_trajectory
 from tiltquad.control import make_controller
-from tiltquad.model import MODEL_DIR, rotor_geometry
+from tiltquad.model import MODEL_DIR, load_model, rotor_geometry, vehicle_params
 from tiltquad.mujoco_plant import MujocoPlant
 from tiltquad.plants import PaperPlant
-from tiltquad.state import VehicleParams
 
-PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))
+PARAMS = vehicle_params(load_model())  # from the compiled model, the one source of truth
 
 NON_FINITE = [math.nan, math.inf, -math.inf]
 WRONG_SHAPE = [[0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [[0.0, 0.0, 0.0]], 0.5]
