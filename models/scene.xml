@@ -1,6 +1,6 @@
 <!--
-  The tiltquad vehicle with a floor, light and sky. View it with
-    python -m mujoco.viewer --mjcf models/scene.xml
+  The tiltquad vehicle with a floor, light and sky. To view it, give this file to MuJoCo's
+  viewer (python -m mujoco.viewer, with its mjcf option; README.md has the command line).
 
   The world origin is the paper's reference point xi = 0 and the vehicle starts there (keyframe
   hover, qpos0). The floor lies 1.5 m below it, so the vehicle starts 1.5 m above the floor and the

@@ -5,7 +5,7 @@
   hinge servo{i} tilts about the arm axis, hinge push{i} (carried by servo{i}) tilts about the
   horizontal axis perpendicular to the arm. Both hinge axes and the propeller centre meet at one
   point (the pivot), where site thrust{i} sits, so the body wrench is linear in the rotors' thrust
-  vectors (docs/model.md, DESIGN.md "Allocation").
+  vectors (docs/model.md, docs/allocation.md).
 
   Frames: SI units, radians, z up. The core body origin is the centre of mass of the whole vehicle.
   Each rotor group's centre of mass is at its pivot (balanced gimbal), so the vehicle's centre of
