@@ -20,7 +20,8 @@ half of the time: with the default allocator, and with rate limits (servo_rate =
 thrust_rate = T_max / 30 ms), whose layer 3 answers the calls whose layer-2 answer moves too far
 ("rate").
 
-The targets (issue acceptance 4) are on the random set, called without a previous answer.
+The targets (docs/allocation.md, "Speed") are on the random set, called without a previous
+answer.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from tiltquad.allocation import Allocator, paper_reference_wrenches
 from tiltquad.model import load_model, vehicle_params
 from tiltquad.trajectories import Cosine, Reference
 
-TARGET_FAST_US = 30.0  # issue acceptance 4, median
+TARGET_FAST_US = 30.0  # median, docs/allocation.md
 TARGET_QP_US = 150.0
 SERVO_RATE = 10.0  # rad/s
 THRUST_RATE = 20.0 / 0.03  # N/s: T_max over the rotor lag

@@ -37,8 +37,8 @@ from tiltquad.state import Wrench
 from tiltquad.trajectories import PAPER_REFERENCE
 from tiltquad.uncertainty import Uncertainty
 
-FORWARD_RTOL = 1e-6  # issue acceptance 1
-FALSE_INFEASIBLE_MAX = 0.05  # issue acceptance 2
+FORWARD_RTOL = 1e-6  # forward consistency, relative
+FALSE_INFEASIBLE_MAX = 0.05  # attainable demands called infeasible, fraction
 ORACLE_BAND = 1e-6  # N: oracle slacks within this of 0 are too close to call
 ANGLE_ATOL = 1e-12  # rad: commands within their ranges up to this
 
@@ -231,7 +231,7 @@ def mujoco_wrench(model: mujoco.MjModel, data: mujoco.MjData, answer: Allocation
 
 
 # --------------------------------------------------------------------------------------------
-# Acceptance 1: forward consistency against MuJoCo
+# Forward consistency against MuJoCo
 
 
 @pytest.mark.parametrize("failed", [(), (2,)], ids=["intact", "rotor2-failed"])
@@ -256,7 +256,7 @@ def test_commands_reproduce_the_demand_in_mujoco(model: mujoco.MjModel, allocato
 
 
 # --------------------------------------------------------------------------------------------
-# Acceptance 2: verdicts against the exact conic oracle
+# Verdicts against the exact conic oracle
 
 
 @pytest.mark.parametrize(
@@ -332,7 +332,7 @@ def test_margin_certifies_a_ball_of_attainable_wrenches(model: mujoco.MjModel,
 
 
 # --------------------------------------------------------------------------------------------
-# Acceptance 3: infeasible demands
+# Infeasible demands
 
 
 @settings(max_examples=300, deadline=None)
@@ -1019,7 +1019,7 @@ def test_bad_rate_arguments_raise_naming_the_value(model: mujoco.MjModel, kwargs
 
 
 # --------------------------------------------------------------------------------------------
-# The lift floor (issue 6): with ``up``, a saturated answer keeps min(up . u, lift_floor, the
+# The lift floor: with ``up``, a saturated answer keeps min(up . u, lift_floor, the
 # largest lift) along up before the torque is met
 
 

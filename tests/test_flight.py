@@ -1,5 +1,5 @@
 """Closed-loop flights in MuJoCo through the allocator: exit statuses, determinism, the .rrd
-contract of `tiltquad fly` (issue 5)."""
+contract of `tiltquad fly`."""
 
 import json
 import subprocess

@@ -1,5 +1,5 @@
 """The compiled flight chunks (`tiltquad._flight`): a flight with them is the flight without
-them, to the bit, on every path a chunk hands back to Python (issue 5, speed)."""
+them, to the bit, on every path a chunk hands back to Python."""
 
 import mujoco
 import numpy as np

@@ -1,6 +1,6 @@
 """Input checks at the public entry points: bad input raises a one-line error naming the
 parameter and the bad value before any work starts (TypeError for a wrong type, ValueError for
-a bad value); valid input behaves exactly as before."""
+a bad value); valid input is accepted and used as given."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The controllers, the estimator and the paper plant contain no MuJoCo code, so the same
-controller objects drive both plants (issue 2, acceptance 5)."""
+controller objects drive both plants."""
 
 import subprocess
 import sys

@@ -471,7 +471,7 @@ def test_load_model_from_explicit_path_equals_default() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# The physics-only twin (issue 5, speed)
+# The physics-only twin (faster, same physics)
 
 
 def test_physics_twin_drops_only_visual_elements(any_model: mujoco.MjModel) -> None:

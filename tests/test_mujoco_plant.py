@@ -29,7 +29,7 @@ from tiltquad.plants import PaperPlant, damping_force, damping_torque
 from tiltquad.state import State, Wrench
 from tiltquad.uncertainty import Sinusoids, Uncertainty
 
-# Issue 3, acceptance 4: same eta(t) within 1e-3 rad (and xi(t) within 1e-3 m) over 2 s.
+# The cross-check: same eta(t) within 1e-3 rad (and xi(t) within 1e-3 m) over 2 s.
 ACCEPT_ETA = 1e-3  # rad
 ACCEPT_XI = 1e-3  # m
 # Measured with the mid-step evaluation: max |d eta| 2.8e-6 rad, max |d xi| 1.5e-5 m (error
@@ -81,7 +81,7 @@ def fly_both(plant: MujocoPlant, duration: float) -> dict[str, float]:
 
 
 # --------------------------------------------------------------------------------------------
-# Cross-check against the paper's model (issue 3, acceptance 4)
+# Cross-check against the paper's model
 
 
 @pytest.mark.parametrize(
@@ -93,7 +93,7 @@ def test_cross_check_against_paper_plant(
     massless_scene: mujoco.MjModel, uncertainty: Uncertainty
 ) -> None:
     """Massless tilt, ideal body wrench, damping of Tables 1/2 on; with constant inertia
-    (acceptance 4) and with the time-varying inertia of Table 1 (both plants: frozen inertia)."""
+    and with the time-varying inertia of Table 1 (both plants: frozen inertia)."""
     plant = MujocoPlant(massless_scene, uncertainty=uncertainty)
     worst = fly_both(plant, CROSS_CHECK_S)
     assert worst["attitude"] > 0.6  # a rich manoeuvre, not a hover
@@ -524,7 +524,7 @@ def test_batched_wrenches_match_achieved_wrench():
 
 
 # --------------------------------------------------------------------------------------------
-# Speed (issue 5): the fast path changes no bit of the trajectory
+# Speed: the fast path changes no bit of the trajectory
 
 DATA = Path(__file__).with_name("data")
 # "Identical": on the machine that recorded the reference the fast path is bit-identical (max
@@ -553,7 +553,7 @@ def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str) -> No
 @pytest.fixture(scope="module")
 def recorded():
     """tests/data/make_plant_reference.py (the scenarios) and the trajectories it recorded with
-    the plant before the speed work (full model, contacts always on, pure Python)."""
+    the plant before its fast path (full model, contacts always on, pure Python)."""
     spec = importlib.util.spec_from_file_location("make_plant_reference",
                                                   DATA / "make_plant_reference.py")
     module = importlib.util.module_from_spec(spec)

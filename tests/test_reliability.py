@@ -1,4 +1,4 @@
-"""Reliability (issue 6): bad input is refused before any work with one line and exit code 2;
+"""Reliability: bad input is refused before any work with one line and exit code 2;
 failed runs keep existing outputs and say why; divergence stops the run with what was logged;
 faults are injected, seeded and logged; long flights keep a bounded log."""
 
@@ -63,7 +63,7 @@ def rrd_verify(path: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Acceptance 1: one test per validation rule; one line, exit code 2, nothing flown
+# One test per validation rule: one line, exit code 2, nothing flown
 
 
 @pytest.fixture
@@ -224,7 +224,7 @@ def test_lift_floor_reaches_the_allocator(argv, floor, monkeypatch, capsys):
 
 
 # --------------------------------------------------------------------------------------------
-# Acceptance 2: a failing run keeps existing outputs intact and says so
+# A failing run keeps existing outputs intact and says so
 
 
 def _existing_outputs(tmp_path: Path) -> tuple[Path, Path, bytes, bytes]:

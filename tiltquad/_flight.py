@@ -1,13 +1,13 @@
 """Compiled flight chunks: many control steps of `tiltquad.sim.simulate` in one numba call.
 
-Why: after the controller, the allocator's fast path, the plant's I/O and the log row were each
+Why: with the controller, the allocator's fast path, the plant's I/O and the log row each
 compiled (`tiltquad.control._fused`, `tiltquad._kernels.alloc_pinv`, `tiltquad._plant_kernels`,
-`tiltquad._record`), a MuJoCo control step still spent about 100 us in the Python between
-those calls: the reference samples, the result tuples, the `Allocation` and `ActuatorCommand`
-objects, the plant's method calls. `fly_chunk` runs the same calls in the same order from
-compiled code, MuJoCo's ``mj_step`` included (called through its C entry point, see
-`mj_step_address`), so a chunk of steps costs what its arithmetic costs. It flies the paper
-plant (`tiltquad.plants.PaperPlant`, its compiled RK4 step) the same way.
+`tiltquad._record`) but called from Python, a MuJoCo control step spends most of its time in the
+Python between those calls (docs/control.md): the reference samples, the result tuples, the
+`Allocation` and `ActuatorCommand` objects, the plant's method calls. `fly_chunk` runs the same
+calls in the same order from compiled code, MuJoCo's ``mj_step`` included (called through its C
+entry point, see `mj_step_address`), so a chunk of steps costs what its arithmetic costs. It
+flies the paper plant (`tiltquad.plants.PaperPlant`, its compiled RK4 step) the same way.
 
 What a chunk does, per control step k (the body of `simulate`'s loop, no equation of its own):
 the reference samples at t = k dt (`tiltquad.trajectories.Cosine` or ``Constant``), the

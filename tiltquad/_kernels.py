@@ -1,10 +1,10 @@
 """Compiled (numba) kernels of the per-step hot paths: the low-rank estimation scheme of
 `tiltquad.estimation` and the stacked RBF bank of `tiltquad.rbf`.
 
-Why: one control step of AFTNC makes about a hundred numpy calls on small arrays, and on a
-shared 2-core machine each costs 2-5 us of interpreter and dispatch overhead, far more than
-the arithmetic. These kernels do the same arithmetic in loops, in one call each. They are
-checked against the numpy/dense oracles in the tests (agreement to round-off).
+Why: one control step of AFTNC makes about a hundred numpy calls on small arrays, and each costs
+more in interpreter and dispatch overhead than in arithmetic (docs/control.md). These kernels do
+the same arithmetic in loops, in one call each. They are checked against the numpy/dense oracles
+in the tests (agreement to round-off).
 
 Compiled on first use and cached next to this file (``cache=True``).
 """

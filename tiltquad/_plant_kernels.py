@@ -3,10 +3,9 @@
 Around each ``mujoco.mj_step`` the plant evaluates the mid-step damping, ideal wrench and
 inertia (module docstring of `tiltquad.mujoco_plant`), writes the actuator commands, checks the
 step and converts the state (ZYX Euler angles, eq. 2). In Python that is about a hundred scalar
-operations and a dozen small numpy calls: tens of microseconds on a shared machine, as much as
-MuJoCo's RK4 step itself. Each kernel does one of these jobs in one call, reading and writing
-the MuJoCo arrays (``qpos``, ``qvel``, ``ctrl``, ``xfrc_applied``, ``body_inertia`` views) in
-place.
+operations and a dozen small numpy calls, which in Python cost more than MuJoCo's RK4 step
+(docs/model.md, "Cost"). Each kernel does one of these jobs in one call, reading and writing the
+MuJoCo arrays (``qpos``, ``qvel``, ``ctrl``, ``xfrc_applied``, ``body_inertia`` views) in place.
 
 Same arithmetic, same bits: every expression is written in the order of the Python code it
 replaces (no ``fastmath``: no reassociation, no fused multiply-add), so the plant's trajectory
@@ -14,7 +13,7 @@ is bit-identical to the pure-Python implementation (tests/test_mujoco_plant.py r
 recorded reference).
 
 Parameters and per-step scratch live in one float64 vector ``work`` (layout below), so that a
-kernel call passes few arrays (numba's dispatch costs ~0.15 us per array argument).
+kernel call passes few arrays (numba's dispatch has a cost per array argument).
 Compiled on first use and cached next to this file (``cache=True``).
 """
 

@@ -1,7 +1,7 @@
 """Compiled per-step bookkeeping of `tiltquad.sim.simulate`: one call writes a control
 step's row of the `FlightLog` buffers from the state and the controllers' outputs
 (`tiltquad.control._fused` layout) and checks the exit conditions, instead of some twenty
-numpy assignments and reductions (each a microsecond of interpreter overhead)."""
+numpy assignments and reductions, each mostly interpreter overhead."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Control allocation: body wrench -> tilt angles and rotor speeds, with feasibility checks.
 
-The problem (DESIGN.md "Allocation", docs/allocation.md). Rotor i has an arm-frame thrust vector
+The problem (docs/allocation.md has the details). Rotor i has an arm-frame thrust vector
 f_i in R^3 (N); the body wrench is linear in f = [f_1; ...; f_n] (``tiltquad.model.wrench_map``):
 
     w = [u; tau_b] = A f,      A in R^{6 x 3n},
@@ -74,7 +74,7 @@ Layers of :meth:`Allocator.allocate`:
    expensive, and a nearly idle rotor keeps its direction. (a) then minimises
    1/2 ||f||^2 + that (the exact answer nearest the previous, drifting to the minimum norm), (b)
    and (c) add it with weights 1 and 1/W: the force error of a saturated answer lags its least
-   value a little (in the paper flight, +0.6 % rms), the torque is met exactly as before.
+   value a little (docs/allocation.md, "Limits"), the torque is still met exactly.
    Verdicts do not change: feasibility is (a)'s constraint set, the objective does not enter
    it; (a) is tried unless the demand is certainly out of reach (beyond the support of the
    attainable set in the normal direction of the last saturated answer, from its KKT

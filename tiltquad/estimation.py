@@ -9,9 +9,9 @@ Discretisation (control period dt, held over each step):
 * Filters l x_dot = -x + u are advanced exactly for an input that is linear between samples
   (first-order hold). With l = 10 dt a zero-order hold would make the filtered derivative
   (S - S_f)/l wrong by about dt/l = 10 %; the first-order hold is exact to O(dt^2).
-* The regularisation of P^T L / |L| (Open point 5): L(0) = 0 makes it 0/0 on the first step;
-  it is computed as P^T L_i / (|L_i| + eps), which is 0 there and differs from the paper's
-  by a relative eps/|L_i| elsewhere (eps = 1e-9 in the controllers).
+* The regularisation of P^T L / |L| (docs/equations.md, Open point 5): L(0) = 0 makes it 0/0
+  on the first step; it is computed as P^T L_i / (|L_i| + eps), which is 0 there and differs
+  from the paper's by a relative eps/|L_i| elsewhere (eps = 1e-9 in the controllers).
 * P and Q are advanced exactly for S_f held over the step:
   P_{k+1} = a P_k + w s s^T, Q_{k+1} = a Q_k + w s y^T, a = exp(-delta dt), w = (1 - a)/delta.
 
@@ -19,19 +19,17 @@ The adaptive law that uses L, dW_i/dt = Gamma (S_bar e_i - c P^T L_i / |L_i|) of
 (48), is part of the scheme too, so that a scheme can keep the weights in whatever form makes
 it fast.
 
-The hot spot (DESIGN.md): P is h x h with h = 1536 for the rotational subsystem. With
-delta = 100 the weight of a step j old is a^j, so P is numerically of low rank (about 7 with
-the paper's parameters, more than 20 in MuJoCo flights). `LowRankScheme` keeps
+The low-rank form (docs/control.md, "The estimation scheme and the hot spot", has its
+measurements): P is h x h with h = 1536 for the rotational subsystem. With delta = 100 the
+weight of a step j old is a^j, so P is numerically of low rank. `LowRankScheme` keeps
 P = U^T M U with orthonormal rows U (r x h) and a small symmetric core M (r x r):
 
 * A new S_f adds at most one row (Gram-Schmidt, twice).
 * When r reaches the capacity `MAX_RANK` + `RANK_HEADROOM` (32), M is diagonalised and the
   directions below 1e-15 of its largest eigenvalue are dropped (an error below round-off),
   keeping at most the `MAX_RANK` (20) strongest. The truncation (an eigendecomposition and a
-  rotation of U, ~0.2 ms) so happens once every `RANK_HEADROOM` steps at most. In MuJoCo
-  flights the numerical rank exceeds 20 and the directions dropped beyond it have eigenvalues
-  of at most ~2e-9 of the largest (median 4e-14); the 20 s flight's metrics are the same to
-  five digits with 12, 16 or 20 kept.
+  rotation of U) so happens once every `RANK_HEADROOM` steps at most. Where the numerical rank
+  exceeds `MAX_RANK`, the weakest directions beyond it are dropped.
 * Because the P^T L term of the adaptive law lies in the row space of U, the weights are kept
   as W_hat = W + U^T Omega, with G = U W carried along.
 * Q is kept as U^T H + Q_perp, with H = U Q and Q_perp orthogonal to the rows of U (what a
@@ -129,8 +127,8 @@ def _block(block: slice | None, size: int) -> slice:
 
 
 class DenseScheme:
-    """The estimation-error-based scheme with P stored as a dense h x h array (test oracle;
-    about 3 ms a step for h = 1536). See `EstimationErrorScheme` for the interface.
+    """The estimation-error-based scheme with P stored as a dense h x h array (the test
+    oracle: O(h^2) a step). See `EstimationErrorScheme` for the interface.
 
     W_hat, Q and L are stored transposed, (3, h), so that each column is contiguous.
     """

@@ -1,10 +1,10 @@
 """Frames and rigid-body kinematics of the paper's model (Sect. 2).
 
 Implements eq. (1) R_E2B, eq. (2) R1 and its inverse, the inertia matrix J(eta) = R1^T I_v R1
-of eq. (3) and its Coriolis matrix C(eta, eta_dot) in Christoffel form (EQUATIONS.md Open
-point 1: the paper's Appendix A matrix gives the right vector C eta_dot but breaks Property 1;
-the Christoffel form used here makes J_dot - 2C skew-symmetric). Also the quaternion <-> ZYX
-Euler conversions at the MuJoCo boundary (quaternions w, x, y, z).
+of eq. (3) and its Coriolis matrix C(eta, eta_dot) in Christoffel form (Open point 1 of
+docs/equations.md: the paper's Appendix A matrix gives the right vector C eta_dot but breaks
+Property 1; the Christoffel form used here makes J_dot - 2C skew-symmetric). Also the
+quaternion <-> ZYX Euler conversions at the MuJoCo boundary (quaternions w, x, y, z).
 
 Euler angles eta = [phi, theta, psi] are ZYX: the body-to-world rotation is
 Rz(psi) Ry(theta) Rx(phi) = R_E2B^T. J and C do not depend on psi (the dynamics are yaw

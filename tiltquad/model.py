@@ -2,7 +2,8 @@
 
 Every physical constant lives once, in ``models/tiltquad.xml``; this module reads them from the
 compiled ``mujoco.MjModel``. It implements the vehicle of the paper's Sect. 2 / Fig. 1
-(EQUATIONS.md §7) and the constant wrench map of DESIGN.md "Allocation":
+(docs/equations.md, section 7; the chosen numbers in docs/model.md) and the constant wrench map
+of docs/allocation.md:
 
     w = [u; tau_b] = A f,   A = [A_1 ... A_n] (6 x 3n),
     A_i = [R_i ; (S(p_i) + sigma_i kappa I) R_i]
@@ -527,7 +528,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 def wrench_map(model_or_geometry: mujoco.MjModel | RotorGeometry) -> np.ndarray:
-    """The constant map A from arm-frame thrust vectors to the body wrench (DESIGN.md).
+    """The constant map A from arm-frame thrust vectors to the body wrench (docs/allocation.md).
 
     w = [u; tau_b] = A f with f = [f_1; ...; f_n], f_i in rotor i's arm frame (N); u is the body
     force (N) and tau_b the body torque about the core body origin = centre of mass (N m), both in

@@ -2,27 +2,27 @@
 
 `MujocoPlant` simulates the tilting quadcopter of the paper's Sect. 2 in MuJoCo and reports the
 state of eq. (3) (xi, xi_dot, eta, eta_dot, omega_b). The paper's "unknown" terms of Tables 1 and
-2 are added the way `PaperPlant` adds them, so the two plants agree where they should (issue 3,
-acceptance 4):
+2 are added the way `PaperPlant` adds them, so the two plants agree where they should (the
+cross-check of docs/model.md):
 
 * aerodynamic damping, through ``data.xfrc_applied`` on the core body (world frame, at its centre
   of mass ``xipos``): the body-frame torque tau_f^b = -g(t) |omega_b| omega_b turned to the world
-  frame, and the world-frame force F_f = -d(t) |xi_dot| xi_dot (EQUATIONS.md Open point 3);
+  frame, and the world-frame force F_f = -d(t) |xi_dot| xi_dot (Open point 3 of
+  docs/equations.md);
 * the time-varying inertia of Table 1, written to ``model.body_inertia`` of the core before every
   physics step (frozen inertia, Open point 9): core = I_v(t) - (I_v(0) - I_core(0)), so that the
   whole vehicle's inertia at zero tilt is I_v(t) with or without massive rotor groups.
 
-Mid-step evaluation. MuJoCo holds ``xfrc_applied`` and ``body_inertia`` constant over a physics
-step (all four RK4 stages), while `PaperPlant` evaluates damping and inertia at every RK4 stage
-and holds the wrench constant in the *body* frame. A value taken at the start of the step would
-act like a delay of half a step: a first-order error, measured 1.2e-3 m and 1.6e-4 rad over the
-2 s cross-check. So every held quantity is evaluated at the middle of the step, t + h/2, with the
-state predicted there: omega_b and xi_dot extrapolated with the acceleration of the previous
-step, and the attitude turned by the half-step rotation (omega_b h/2 + omega_b_dot h^2/8, body
-frame) for the body-to-world rotation of body-frame vectors. The held values are then the step
-averages to O(h^2) and the plant matches `PaperPlant` to about 3e-6 rad and 1.5e-5 m over the
-2 s cross-check (falling 4x when h is halved; docs/model.md). Damping and inertia are updated
-before every physics substep, not only every control step.
+Mid-step evaluation. MuJoCo holds ``xfrc_applied`` and ``body_inertia`` constant over a physics step
+(all four RK4 stages), while `PaperPlant` evaluates damping and inertia at every RK4 stage and holds
+the wrench constant in the *body* frame. A value taken at the start of the step would act like a
+delay of half a step, a first-order error. So every held quantity is evaluated at the middle of the
+step, t + h/2, with the state predicted there: omega_b and xi_dot extrapolated with the acceleration
+of the previous step, and the attitude turned by the half-step rotation
+(omega_b h/2 + omega_b_dot h^2/8, body frame) for the body-to-world rotation of body-frame vectors.
+The held values are then the step averages to O(h^2), and so is the difference from `PaperPlant`
+(docs/model.md gives the numbers). Damping and inertia are updated before every physics substep, not
+only every control step.
 
 Two command modes (`MujocoPlant.step`):
 
@@ -44,7 +44,7 @@ physics substep. `reset` clears them all. No command reaches ``data.ctrl`` unles
 Invalid physics raises `PhysicsError` (as dm_control does): MuJoCo resets the data when qpos,
 qvel or qacc turn non-finite, which the plant detects after every physics step.
 
-Speed (issue 5; none of it changes the trajectory by a single bit, tests/test_mujoco_plant.py):
+Speed (none of it changes the trajectory by a single bit, tests/test_mujoco_plant.py):
 
 * a plant that loads its model itself (or ``physics_only=True``) steps the model's
   physics-only twin (`tiltquad.model.physics_model`: the visual-only geoms, materials and

@@ -1,8 +1,8 @@
 """Rerun flight logs: a whole `FlightLog` written to an ``.rrd`` file in one pass, and a headless
 summary read back from one (``tiltquad inspect F.rrd``).
 
-Writing uses ``send_columns`` only (one call per entity for the whole flight; per-step
-``rr.log`` costs about 2 ms a step). Times are integer nanoseconds on the duration timeline
+Writing uses ``send_columns`` only (one call per entity for the whole flight, far cheaper
+than per-step ``rr.log``: docs/rerun.md). Times are integer nanoseconds on the duration timeline
 ``sim_time`` (t = k dt) and the control step k on the sequence timeline ``step``. The file is
 written to a temporary file beside the target and renamed onto it, so a failed write leaves an
 existing file untouched.

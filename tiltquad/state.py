@@ -69,5 +69,6 @@ class VehicleParams:
 
     @property
     def weight(self) -> np.ndarray:
-        """The gravity force F_g = m_v g in the world frame, shape (3,), N (Open point 2)."""
+        """The gravity force F_g = m_v g in the world frame, shape (3,), N (Open point 2,
+        docs/equations.md)."""
         return self.mass * self.gravity

@@ -1,7 +1,8 @@
 """Reference trajectories with analytic derivatives.
 
 The paper's Sect. 4 references: eta_d(t) = [cos(t - 1), cos t, cos t + 0.5] rad and
-xi_d(t) = [cos(t - 0.8), cos t, cos t + 0.3] m, read in the z-up world frame (Open point 2).
+xi_d(t) = [cos(t - 0.8), cos t, cos t + 0.3] m, read in the z-up world frame (Open point 2 of
+docs/equations.md).
 """
 
 from __future__ import annotations

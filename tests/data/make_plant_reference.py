@@ -1,8 +1,9 @@
 """Record ``plant_reference.npz``: MujocoPlant trajectories for the fast-path regression test
 (``tests/test_mujoco_plant.py::test_reproduces_the_recorded_reference``).
 
-Recorded once with the plant as it was before the speed work of issue 5 (commit 37eb52a: full
-model with every visual geom, contacts always on, the pure-Python hot path). Re-running this
+Recorded once with the plant as it was before its physics-only twin, contact gating and
+compiled kernels (git revision 37eb52a: the complete model with every visual geom, contacts
+always on, the pure-Python hot path). Re-running this
 script records the *current* plant: only do that on purpose, after a deliberate change of the
 physics, and say so in the commit.
 

@@ -1,17 +1,17 @@
 """Compiled (numba) control steps of AFTNC and ANC: one call per subsystem and control step.
 
-Why: a control step is a few hundred scalar operations around the RBF bank and the
-estimation scheme; written as Python and numpy on 3-vectors it cost ~150 us a step in
-interpreter overhead alone. These kernels are the controllers' only implementation of the
-equations below; `tiltquad.control.aftnc` and `tiltquad.control.anc` hold the state arrays and
-call them, and `tests/reference_controllers.py` is an independent numpy transcription of the
-paper the tests compare them with.
+Why: a control step is a few hundred scalar operations around the RBF bank and the estimation
+scheme; written as Python and numpy on 3-vectors its cost would be interpreter overhead, not
+arithmetic (docs/control.md). These kernels are the controllers' only implementation of the
+equations below; `tiltquad.control.aftnc` and `tiltquad.control.anc` hold the state arrays and call
+them, and `tests/reference_controllers.py` is an independent numpy transcription of the paper the
+tests compare them with.
 
-Equations: the backstepping errors, virtual controls (19) / (42) with exact derivatives (Open
-point 4) and the integrals chi (20) / (42) (trapezoidal rule) in `backstep`; the finite-time
-terms of (30) / (48) in `finite_time_terms`; AFTNC's regressor, filters (25), (27), (45) and
-control laws (30), (48) in `aftnc_rot_pre/post`, `aftnc_tra_pre/post` around the scheme of
-`tiltquad.estimation` ((28)-(29), (46)-(47)); the ANC laws (49), (50) in `anc_rot_step`,
+Equations (docs/equations.md): the backstepping errors, virtual controls (19) / (42) with exact
+derivatives (Open point 4) and the integrals chi (20) / (42) (trapezoidal rule) in `backstep`; the
+finite-time terms of (30) / (48) in `finite_time_terms`; AFTNC's regressors (24)-(25), (44), filters
+(27), (45) and control laws (30), (48) in `aftnc_rot_pre/post`, `aftnc_tra_pre/post` around the
+scheme of `tiltquad.estimation` ((28)-(29), (46)-(47)); the ANC laws (49), (50) in `anc_rot_step`,
 `anc_tra_step`.
 
 Layouts (shared with the Python classes through the constants below):
