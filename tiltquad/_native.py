@@ -183,3 +183,30 @@ def disableflags_view(model) -> np.ndarray | None:
     if int(view[0]) != original:
         return None
     return view
+
+
+class BoundKernel:
+    """A compiled function called again and again with arguments of the same types (a
+    component's own kernel state, float64 arrays): the first call goes through numba's
+    dispatcher, which compiles or loads the function for those types; later calls go straight
+    to that compiled version, skipping the dispatcher's type resolution of every argument
+    (tens of microseconds for a NamedTuple of many arrays). The caller guarantees the types
+    do not change; arguments of other types would be misread."""
+
+    def __init__(self, dispatcher) -> None:
+        self.dispatcher = dispatcher
+        self._entry = None
+
+    def __call__(self, *args):
+        entry = self._entry
+        if entry is not None:
+            return entry(*args)
+        result = self.dispatcher(*args)
+        try:
+            from numba import typeof
+
+            key = tuple(typeof(a) for a in args)
+            self._entry = self.dispatcher.overloads[key].entry_point
+        except Exception:  # numba's internals moved: keep calling the dispatcher
+            self._entry = self.dispatcher
+        return result

@@ -46,10 +46,57 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from . import _kernels
+
+
+class LowRankState(NamedTuple):
+    """A `LowRankScheme` as compiled code reads and writes it (its arrays, live): U, [H; M],
+    G, Omega, U L, Q_perp, W, |Q_perp_i|^2, [rank, sigma, |W|^2], |L_i| (see the class), the
+    decay (a, w) of P_{k+1} = a P_k + w s s^T, the rank kept by a truncation and its
+    tolerance."""
+
+    u: np.ndarray
+    hm: np.ndarray
+    g: np.ndarray
+    omega: np.ndarray
+    ell: np.ndarray
+    qp: np.ndarray
+    wt: np.ndarray
+    qsq: np.ndarray
+    scal: np.ndarray
+    leak_norms: np.ndarray
+    a: float
+    w: float
+    max_rank: int
+    rtol: float
+
+
+@njit(cache=True)
+def lowrank_step(sc, s, y):
+    """`LowRankScheme.advance`: P and Q advanced with s (h,) and y (3,) held over the step
+    (|L_i| into ``leak_norms``)."""
+    _kernels.lowrank_step(sc.u, sc.hm, sc.g, sc.omega, sc.ell, sc.qp, sc.wt, sc.qsq, sc.scal,
+                          sc.leak_norms, s, y, sc.a, sc.w, sc.max_rank, sc.rtol)
+
+
+@njit(cache=True)
+def lowrank_adapt(sc, s_bar, b0, e, gain, c, eps, out_estimate):
+    """`LowRankScheme.estimate_then_adapt`: the estimate W_hat[b0:]^T s_bar into
+    out_estimate (3,), then one step of the adaptive law (gain = Gamma dt)."""
+    sc.scal[2] += _kernels.lowrank_adapt(sc.u, sc.hm, sc.g, sc.omega, sc.ell, sc.wt,
+                                         sc.leak_norms, int(sc.scal[0]), sc.scal[1], s_bar, b0,
+                                         e, gain, c, eps, out_estimate)
+
+
+@njit(cache=True)
+def lowrank_weight_norm(sc):
+    """Frobenius norm of W_hat (`LowRankScheme.weight_norm`)."""
+    return _kernels.lowrank_weight_norm(sc.g, sc.omega, sc.scal)
 
 
 class FirstOrderFilter:
@@ -241,6 +288,13 @@ class LowRankScheme:
         steps)."""
         return (self._u, self._hm, self._g, self._omega, self._ell, self._qp, self._wt,
                 self._qsq, self._scal, self.leak_norms)
+
+    @property
+    def state(self) -> LowRankState:
+        """The `LowRankState` of this scheme (views of its arrays)."""
+        return LowRankState(self._u, self._hm, self._g, self._omega, self._ell, self._qp,
+                            self._wt, self._qsq, self._scal, self.leak_norms, self._a,
+                            self._w, self.max_rank, self.rtol)
 
     @property
     def decay(self) -> tuple[float, float]:

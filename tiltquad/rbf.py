@@ -15,12 +15,36 @@ sets, so networks that share an input are still linearly independent functions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 from scipy.stats import qmc
 
 from . import _kernels
+
+
+class RbfKernel(NamedTuple):
+    """A regressor as `rbf_bank` evaluates it: input indices, centre offsets, scales, block
+    starts, A^T, per column the row range where it is non-zero, and b (`RBFBank`)."""
+
+    idx: np.ndarray
+    mid: np.ndarray
+    inv_half: np.ndarray
+    starts: np.ndarray
+    a_t: np.ndarray
+    row_lo: np.ndarray
+    row_hi: np.ndarray
+    b: np.ndarray
+
+
+@njit(cache=True)
+def rbf_bank(v, net, out):
+    """The stacked Gaussian regressor of ``net`` (an `RbfKernel`) at the input vector v into
+    out (`tiltquad._kernels.rbf_bank`)."""
+    _kernels.rbf_bank(v, net.idx, net.mid, net.inv_half, net.starts, net.a_t, net.row_lo,
+                      net.row_hi, net.b, out)
 
 
 class _Compiled:
@@ -42,6 +66,11 @@ class _Compiled:
         b)."""
         return (self._idx, self._mid, self._inv_half, self._starts, self._a_t, self._row_lo,
                 self._row_hi, self._b)
+
+    @property
+    def kernel(self) -> RbfKernel:
+        """The `RbfKernel` of this regressor (its arrays)."""
+        return RbfKernel(*self.kernel_args)
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ along -z. Euler angles are ZYX (roll phi, pitch theta, yaw psi) as in eq. (1) of
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,3 +73,33 @@ class VehicleParams:
         """The gravity force F_g = m_v g in the world frame, shape (3,), N (Open point 2,
         docs/equations.md)."""
         return self.mass * self.gravity
+
+
+def _state_maker():
+    """make(t, v): ``State(t, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15])``. State is a frozen
+    dataclass without __post_init__, so filling its __dict__ is all its __init__ does, at a
+    third of the cost (frozen __init__ goes through object.__setattr__ per field); if State
+    ever changes shape, the plain constructor is used."""
+    names = tuple(f.name for f in dataclasses.fields(State))
+    if (names != ("t", "xi", "xi_dot", "eta", "eta_dot", "omega_b")
+            or hasattr(State, "__post_init__") or hasattr(State, "__slots__")):
+        return lambda t, v: State(t, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15])
+    new = object.__new__
+
+    def make(t: float, v: np.ndarray) -> State:
+        state = new(State)
+        fields = state.__dict__
+        fields["t"] = t
+        fields["xi"] = v[0:3]
+        fields["xi_dot"] = v[3:6]
+        fields["eta"] = v[6:9]
+        fields["eta_dot"] = v[9:12]
+        fields["omega_b"] = v[12:15]
+        return state
+
+    return make
+
+
+#: ``state_from_vector(t, v)``: the `State` at time t (s) of a state vector v (15,) = [xi,
+#: xi_dot, eta, eta_dot, omega_b] (its fields are views of v: pass a copy to keep it).
+state_from_vector = _state_maker()

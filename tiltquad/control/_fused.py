@@ -1,18 +1,19 @@
-"""Compiled (numba) control steps of AFTNC and ANC: one call per subsystem and control step.
+"""Compiled (numba) control steps of AFTNC and ANC: one call per subsystem and control step,
+each on its subsystem's typed state (a NamedTuple of its arrays and constants).
 
 Why: a control step is a few hundred scalar operations around the RBF bank and the estimation
 scheme; written as Python and numpy on 3-vectors its cost would be interpreter overhead, not
 arithmetic (docs/control.md). These kernels are the controllers' only implementation of the
-equations below; `tiltquad.control.aftnc` and `tiltquad.control.anc` hold the state arrays and call
-them, and `tests/reference_controllers.py` is an independent numpy transcription of the paper the
-tests compare them with.
+equations below; `tiltquad.control.aftnc` and `tiltquad.control.anc` build the states and call
+them (and so does the flight loop, `sixdof_update`), and `tests/reference_controllers.py` is an
+independent numpy transcription of the paper the tests compare them with.
 
 Equations (docs/equations.md): the backstepping errors, virtual controls (19) / (42) with exact
 derivatives (Open point 4) and the integrals chi (20) / (42) (trapezoidal rule) in `backstep`; the
 finite-time terms of (30) / (48) in `finite_time_terms`; AFTNC's regressors (24)-(25), (44), filters
 (27), (45) and control laws (30), (48) in `aftnc_rot_pre/post`, `aftnc_tra_pre/post` around the
 scheme of `tiltquad.estimation` ((28)-(29), (46)-(47)); the ANC laws (49), (50) in `anc_rot_step`,
-`anc_tra_step`.
+`anc_tra_step`. Kinematics (R1, R_E2B, tau_b = R1^-T tau) come from `tiltquad.frames`.
 
 Layouts (shared with the Python classes through the constants below):
 
@@ -29,11 +30,15 @@ Layouts (shared with the Python classes through the constants below):
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+from numba.extending import overload
 
-from .. import _kernels
+from .. import _kernels, frames
+from ..estimation import LowRankState, lowrank_adapt, lowrank_step, lowrank_weight_norm
+from ..rbf import RbfKernel, rbf_bank
 from .common import SIG_FLOOR
 
 OUT_CMD, OUT_GEN, OUT_EST, OUT_ERR, OUT_ERR2, OUT_ALPHA, OUT_ALPHA_DOT = range(0, 21, 3)
@@ -42,6 +47,125 @@ OUT_SIZE = 23
 CHI, CHI_BEFORE, E2_PREV, HAS_PREV = 0, 3, 6, 9
 HELD_A, HELD_B, HELD_R = 10, 13, 16  # (tau, tau_b, R1) or (f2 start, u, R_E2B)
 MEM_SIZE = 25
+
+#: The signals a 6-DOF controller of these kernels logs, in the order `sixdof_update`
+#: writes them (name, width).
+SIGNALS = (("alpha1", 3), ("alpha1_dot", 3), ("alpha2_dot", 3), ("f13_hat", 3),
+           ("f2_hat", 3), ("w_c_norm", 1), ("w_b_norm", 1), ("l1_norm", 1), ("l2_norm", 1))
+
+
+class Core(NamedTuple):
+    """What every subsystem step reads and writes: gains K1..K6 ``k`` (6, 3), ``p`` =
+    2 beta - 1, the period ``dt`` (s), the held values ``mem`` and the outputs ``out``."""
+
+    k: np.ndarray
+    p: float
+    dt: float
+    mem: np.ndarray
+    out: np.ndarray
+
+
+class Filters(NamedTuple):
+    """The exact first-order-hold step x <- a x + b0 u_start + b1 u_end of the filters (12),
+    (27), (45) (`tiltquad.estimation.FirstOrderFilter`)."""
+
+    a: float
+    b0: float
+    b1: float
+
+
+class AftncRotPre(NamedTuple):
+    """AFTNC's rotational subsystem around its scheme: the RBF bank S1 = [S11; S12; S13] of
+    (24)-(25) and its buffers, the filter states (27) and the coefficients of the filtered
+    regressor S1f = c_s * S + c_f * Sf."""
+
+    core: Core
+    bank: RbfKernel
+    s1: np.ndarray
+    s1_prev: np.ndarray
+    fs_x: np.ndarray
+    ftau_x: np.ndarray
+    filters: Filters
+    c_s: np.ndarray
+    c_f: np.ndarray
+    s11_mask: np.ndarray
+    s1f: np.ndarray
+
+
+class Adaptive(NamedTuple):
+    """The adaptive law's constants: gain = Gamma dt, c, the regularisation eps of
+    P^T L / |L| (Open point 5), and the first row b0 of the block S_bar sees."""
+
+    gain: float
+    c: float
+    eps: float
+    b0: int
+
+
+class AftncRot(NamedTuple):
+    """One rotational AFTNC step with the low-rank scheme."""
+
+    pre: AftncRotPre
+    scheme: LowRankState
+    adapt: Adaptive
+
+
+class AftncTraPre(NamedTuple):
+    """AFTNC's translational subsystem around its scheme: S2 of (44), the filters (45) of S2,
+    e2 and f2, the nominal mass m_v (kg) and F_g / m_v (3,), the scheme's target (46)."""
+
+    core: Core
+    net: RbfKernel
+    s2: np.ndarray
+    s2_prev: np.ndarray
+    fs_x: np.ndarray
+    fe_x: np.ndarray
+    ff_x: np.ndarray
+    filters: Filters
+    mass: float
+    grav: np.ndarray
+    ell: float
+    target: np.ndarray
+
+
+class AftncTra(NamedTuple):
+    """One translational AFTNC step with the low-rank scheme."""
+
+    pre: AftncTraPre
+    scheme: LowRankState
+    adapt: Adaptive
+
+
+class AncRot(NamedTuple):
+    """ANC (49) for the attitude: S13 on the rotational inputs, its weights W (m, 3)."""
+
+    core: Core
+    net: RbfKernel
+    s13: np.ndarray
+    w13: np.ndarray
+    gain: float
+    c: float
+
+
+class AncTra(NamedTuple):
+    """ANC (50) for the position: S2, its weights W (m, 3), m_v and F_g / m_v."""
+
+    core: Core
+    net: RbfKernel
+    s2: np.ndarray
+    w: np.ndarray
+    gain: float
+    c: float
+    mass: float
+    grav: np.ndarray
+
+
+class SixDofKernel(NamedTuple):
+    """A 6-DOF controller: a rotational (`AftncRot` or `AncRot`) and a translational
+    (`AftncTra` or `AncTra`) subsystem state, coupled through R_E2B(eta) in the force."""
+
+    rot: NamedTuple
+    tra: NamedTuple
 
 
 @njit(cache=True)
@@ -53,11 +177,12 @@ def sig(x, k):
 
 
 @njit(cache=True)
-def backstep(x, x_dot, rp, rv, ra, k, p, finite_time, dt, mem, out):
+def backstep(x, x_dot, rp, rv, ra, core, finite_time):
     """Errors e1 = x - x_d, alpha, alpha_dot, e2 = x_dot - alpha into ``out``; advances chi
     in ``mem`` (the old value kept as chi-before). With finite_time, alpha = x_d_dot - K1 e1 -
     K2 sig^p(e1) (19) / (42) and alpha_dot = x_d_ddot - K1 e1_dot - K2 p |e1|^(p-1) e1_dot
     with |e1| floored at SIG_FLOOR; else the ANC form alpha = x_d_dot - K1 e1."""
+    k, p, out, mem = core.k, core.p, core.out, core.mem
     for i in range(3):
         e = x[i] - rp[i]
         ed = x_dot[i] - rv[i]
@@ -70,7 +195,7 @@ def backstep(x, x_dot, rp, rv, ra, k, p, finite_time, dt, mem, out):
         out[OUT_ALPHA + i] = a
         out[OUT_ALPHA_DOT + i] = ad
         out[OUT_ERR2 + i] = x_dot[i] - a
-    h = 0.5 * dt
+    h = 0.5 * core.dt
     for i in range(3):
         mem[CHI_BEFORE + i] = mem[CHI + i]
         if mem[HAS_PREV] != 0.0:
@@ -79,8 +204,9 @@ def backstep(x, x_dot, rp, rv, ra, k, p, finite_time, dt, mem, out):
 
 
 @njit(cache=True)
-def finite_time_terms(k, p, mem, out, ft):
+def finite_time_terms(core, ft):
     """ft = -K3 e2 - K5 e2 (chi.chi) - K4 sig^p(e2) - K6 e2 (chi.sig^p(chi)) of (30) / (48)."""
+    k, p, mem, out = core.k, core.p, core.mem, core.out
     cc = 0.0
     cs = 0.0
     for i in range(3):
@@ -94,35 +220,12 @@ def finite_time_terms(k, p, mem, out, ft):
 
 
 @njit(cache=True)
-def r1_into(eta, r):
-    """R1(eta) of eq. (2) into r (3, 3)."""
-    sf, cf = math.sin(eta[0]), math.cos(eta[0])
-    st, ct = math.sin(eta[1]), math.cos(eta[1])
-    r[0, 0], r[0, 1], r[0, 2] = 1.0, 0.0, -st
-    r[1, 0], r[1, 1], r[1, 2] = 0.0, cf, sf * ct
-    r[2, 0], r[2, 1], r[2, 2] = 0.0, -sf, cf * ct
-
-
-@njit(cache=True)
-def body_torque(eta, tau, out):
-    """tau_b = R1(eta)^-T tau (Open point 3) into out (3,); singular at |theta| = pi/2."""
-    sf, cf = math.sin(eta[0]), math.cos(eta[0])
-    tt, ct = math.tan(eta[1]), math.cos(eta[1])
-    # R1^-1 = [[1, sf tt, cf tt], [0, cf, -sf], [0, sf / ct, cf / ct]]; out = (R1^-1)^T tau.
-    out[0] = tau[0]
-    out[1] = sf * tt * tau[0] + cf * tau[1] + sf / ct * tau[2]
-    out[2] = cf * tt * tau[0] - sf * tau[1] + cf / ct * tau[2]
-
-
-@njit(cache=True)
-def rot_e2b_into(eta, r):
-    """World-to-body rotation R_E2B(eta) of eq. (1) into r (3, 3)."""
-    sf, cf = math.sin(eta[0]), math.cos(eta[0])
-    st, ct = math.sin(eta[1]), math.cos(eta[1])
-    sp, cp = math.sin(eta[2]), math.cos(eta[2])
-    r[0, 0], r[0, 1], r[0, 2] = ct * cp, ct * sp, -st
-    r[1, 0], r[1, 1], r[1, 2] = -cf * sp + sf * st * cp, cf * cp + sf * st * sp, sf * ct
-    r[2, 0], r[2, 1], r[2, 2] = sf * sp + cf * st * cp, -sf * cp + cf * st * sp, cf * ct
+def hold_integral(core):
+    """Undo this step's increment of chi (conditional integration, an anti-windup used only
+    while the actuators cannot deliver the demand; the paper has no limits)."""
+    mem = core.mem
+    for i in range(3):
+        mem[CHI + i] = mem[CHI_BEFORE + i]
 
 
 @njit(cache=True)
@@ -155,12 +258,6 @@ def _rotational_inputs(eta, eta_dot, out):
 
 
 @njit(cache=True)
-def _scheme_norms(g, omega, scal, leak_norms, out):
-    out[OUT_WNORM] = _kernels.lowrank_weight_norm(g, omega, scal)
-    out[OUT_LNORM] = math.sqrt(leak_norms[0] ** 2 + leak_norms[1] ** 2 + leak_norms[2] ** 2)
-
-
-@njit(cache=True)
 def _frobenius(w):
     sq = 0.0
     for j in range(w.shape[0]):
@@ -169,86 +266,89 @@ def _frobenius(w):
     return math.sqrt(sq)
 
 
+@njit(cache=True)
+def _scheme_norms(scheme, out):
+    out[OUT_WNORM] = lowrank_weight_norm(scheme)
+    n = scheme.leak_norms
+    out[OUT_LNORM] = math.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+
+
 # ---------------------------------------------------------------------------------------------
 # AFTNC, rotational: (19)-(30)
 
 
 @njit(cache=True)
-def aftnc_rot_pre(eta, eta_dot, rp, rv, ra, k, p, dt, mem, out, bank_idx, bank_mid,
-                  bank_inv_half, bank_starts, bank_a_t, bank_row_lo, bank_row_hi, bank_b, s1,
-                  s1_prev, fs_x, ftau_x, fa, fb0, fb1, c_s, c_f, s11_mask, s1f):
+def aftnc_rot_pre(st, eta, eta_dot, rp, rv, ra):
     """Errors, S1 = [S11; S12; S13] (24)-(25) into s1, the filters (27) and the filtered
     regressor S1f = [(S11 - S11f)/l1; S12f; -S13f] into s1f: the scheme's input
     (s1f, ftau_x) for this step. The filters start as in Open point 6 on the first step."""
+    core, f = st.core, st.filters
+    mem = core.mem
     first = mem[HAS_PREV] == 0.0
-    backstep(eta, eta_dot, rp, rv, ra, k, p, True, dt, mem, out)
-    v = _rotational_inputs(eta, eta_dot, out)
-    _kernels.rbf_bank(v, bank_idx, bank_mid, bank_inv_half, bank_starts, bank_a_t,
-                      bank_row_lo, bank_row_hi, bank_b, s1)
+    backstep(eta, eta_dot, rp, rv, ra, core, True)
+    v = _rotational_inputs(eta, eta_dot, core.out)
+    rbf_bank(v, st.bank, st.s1)
     r1 = np.empty((3, 3))
-    r1_into(eta, r1)
+    frames.r1_into(eta, r1)
     if first:
-        for j in range(s1.shape[0]):
-            fs_x[j] = s1[j] * s11_mask[j]
-        ftau_x[:] = 0.0
+        for j in range(st.s1.shape[0]):
+            st.fs_x[j] = st.s1[j] * st.s11_mask[j]
+        st.ftau_x[:] = 0.0
     else:
-        _kernels.foh_step(fs_x, s1_prev, s1, fa, fb0, fb1)
+        _kernels.foh_step(st.fs_x, st.s1_prev, st.s1, f.a, f.b0, f.b1)
         tau_end = np.empty(3)  # tau_b held over the step; tau = R1^T tau_b moves with eta
         _transpose_times(r1, mem[HELD_B:HELD_B + 3], tau_end)
-        _kernels.foh_step(ftau_x, mem[HELD_A:HELD_A + 3], tau_end, fa, fb0, fb1)
-    _kernels.combine(c_s, s1, c_f, fs_x, s1f)
+        _kernels.foh_step(st.ftau_x, mem[HELD_A:HELD_A + 3], tau_end, f.a, f.b0, f.b1)
+    _kernels.combine(st.c_s, st.s1, st.c_f, st.fs_x, st.s1f)
     for i in range(3):
         for j in range(3):
             mem[HELD_R + 3 * i + j] = r1[i, j]
 
 
 @njit(cache=True)
-def aftnc_rot_post(eta, k, p, mem, out, s1, s1_prev):
+def aftnc_rot_post(st, eta):
     """The control law (30) from the estimate in out[OUT_EST:] (F13, the weights before the
     step): tau = ft - z1 - chi - F13_hat, tau_b = R1^-T tau; holds tau, tau_b and S1 for the
     next step's filters."""
+    core = st.core
+    mem, out = core.mem, core.out
     ft = np.empty(3)
-    finite_time_terms(k, p, mem, out, ft)
+    finite_time_terms(core, ft)
     tau = np.empty(3)
     for i in range(3):
         tau[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - out[OUT_EST + i]
         out[OUT_GEN + i] = tau[i]
         mem[HELD_A + i] = tau[i]
-    body_torque(eta, tau, out[OUT_CMD:OUT_CMD + 3])
+    frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
     for i in range(3):
         mem[HELD_B + i] = out[OUT_CMD + i]
-    s1_prev[:] = s1
+    st.s1_prev[:] = st.s1
     mem[HAS_PREV] = 1.0
 
 
 @njit(cache=True)
-def aftnc_rot_step(eta, eta_dot, rp, rv, ra, k, p, dt, mem, out, bank_idx, bank_mid,
-                   bank_inv_half, bank_starts, bank_a_t, bank_row_lo, bank_row_hi, bank_b, s1,
-                   s1_prev, fs_x, ftau_x, fa, fb0, fb1, c_s, c_f, s11_mask, s1f, u, hm, g,
-                   omega, ell, qp, wt, qsq, scal, leak_norms, sa, sw, max_rank, rtol, gain, c,
-                   eps, b13):
+def aftnc_rot_step(st, eta, eta_dot, rp, rv, ra):
     """One rotational AFTNC step with the low-rank scheme: `aftnc_rot_pre`, the scheme's
-    update (28) and adaptive step (30) on S1bar = [0; 0; S13] (rows b13 ...), then
+    update (28) and adaptive step (30) on S1bar = [0; 0; S13] (rows b0 ...), then
     `aftnc_rot_post`. Writes ``out``."""
-    aftnc_rot_pre(eta, eta_dot, rp, rv, ra, k, p, dt, mem, out, bank_idx, bank_mid,
-                  bank_inv_half, bank_starts, bank_a_t, bank_row_lo, bank_row_hi, bank_b, s1,
-                  s1_prev, fs_x, ftau_x, fa, fb0, fb1, c_s, c_f, s11_mask, s1f)
-    _kernels.lowrank_step(u, hm, g, omega, ell, qp, wt, qsq, scal, leak_norms, s1f, ftau_x,
-                          sa, sw, max_rank, rtol)
-    m = s1.shape[0] - b13
+    pre, sc, ad = st.pre, st.scheme, st.adapt
+    aftnc_rot_pre(pre, eta, eta_dot, rp, rv, ra)
+    lowrank_step(sc, pre.s1f, pre.ftau_x)
+    out = pre.core.out
+    m = pre.s1.shape[0] - ad.b0
     est = np.empty(3)
-    scal[2] += _kernels.lowrank_adapt(u, hm, g, omega, ell, wt, leak_norms, int(scal[0]),
-                                      scal[1], s1[b13:b13 + m], b13,
-                                      out[OUT_ERR2:OUT_ERR2 + 3], gain, c, eps, est)
+    lowrank_adapt(sc, pre.s1[ad.b0:ad.b0 + m], ad.b0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain,
+                  ad.c, ad.eps, est)
     out[OUT_EST:OUT_EST + 3] = est
-    _scheme_norms(g, omega, scal, leak_norms, out)
-    aftnc_rot_post(eta, k, p, mem, out, s1, s1_prev)
+    _scheme_norms(sc, out)
+    aftnc_rot_post(pre, eta)
 
 
 @njit(cache=True)
-def rot_applied(mem, torque_b):
+def rot_applied(core, torque_b):
     """The body torque actually applied over the coming step: the held tau = R1^T tau_b and
     tau_b of the filtered torque (27)."""
+    mem = core.mem
     if mem[HAS_PREV] != 0.0:
         tau = np.empty(3)
         _transpose_times(_held_matrix(mem), torque_b, tau)
@@ -262,93 +362,88 @@ def rot_applied(mem, torque_b):
 
 
 @njit(cache=True)
-def aftnc_tra_pre(xi, xi_dot, eta, rp, rv, ra, k, p, dt, mem, out, net_idx, net_mid,
-                  net_inv_half, net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s2,
-                  s2_prev, fs_x, fe_x, ff_x, fa, fb0, fb1, mass, grav, ell, target):
+def aftnc_tra_pre(st, xi, xi_dot, eta, rp, rv, ra):
     """Errors, S2(|xi_dot| o xi_dot, alpha2_dot) (44) into s2, the filters (45) and the
     scheme's target y = (e2 - e2f)/l2 - f2f (46) into target; S2f is fs_x."""
+    core, f = st.core, st.filters
+    mem, out = core.mem, core.out
     first = mem[HAS_PREV] == 0.0
     e2_old = mem[E2_PREV:E2_PREV + 3].copy()
-    backstep(xi, xi_dot, rp, rv, ra, k, p, True, dt, mem, out)
+    backstep(xi, xi_dot, rp, rv, ra, core, True)
     v = np.empty(6)
     for i in range(3):
         v[i] = abs(xi_dot[i]) * xi_dot[i]
         v[3 + i] = out[OUT_ALPHA_DOT + i]
-    _kernels.rbf_bank(v, net_idx, net_mid, net_inv_half, net_starts, net_a_t, net_row_lo,
-                      net_row_hi, net_b, s2)
+    rbf_bank(v, st.net, st.s2)
     r = np.empty((3, 3))
-    rot_e2b_into(eta, r)
+    frames.rot_e2b_into(eta, r)
     e2 = out[OUT_ERR2:OUT_ERR2 + 3]
     if first:
-        fs_x[:] = 0.0
-        fe_x[:] = e2  # e2f(0) = e2(0), Open point 6
-        ff_x[:] = 0.0
+        st.fs_x[:] = 0.0
+        st.fe_x[:] = e2  # e2f(0) = e2(0), Open point 6
+        st.ff_x[:] = 0.0
     else:
-        _kernels.foh_step(fs_x, s2_prev, s2, fa, fb0, fb1)
-        _kernels.foh_step(fe_x, e2_old, e2, fa, fb0, fb1)
+        _kernels.foh_step(st.fs_x, st.s2_prev, st.s2, f.a, f.b0, f.b1)
+        _kernels.foh_step(st.fe_x, e2_old, e2, f.a, f.b0, f.b1)
         # f2 = (R_E2B^T u + F_g)/m_v with u held: its end value uses the new attitude.
         f2_end = np.empty(3)
         _transpose_times(r, mem[HELD_B:HELD_B + 3], f2_end)
         for i in range(3):
-            f2_end[i] = f2_end[i] / mass + grav[i]
-        _kernels.foh_step(ff_x, mem[HELD_A:HELD_A + 3], f2_end, fa, fb0, fb1)
+            f2_end[i] = f2_end[i] / st.mass + st.grav[i]
+        _kernels.foh_step(st.ff_x, mem[HELD_A:HELD_A + 3], f2_end, f.a, f.b0, f.b1)
     for i in range(3):
-        target[i] = (e2[i] - fe_x[i]) / ell - ff_x[i]
+        st.target[i] = (e2[i] - st.fe_x[i]) / st.ell - st.ff_x[i]
         for j in range(3):
             mem[HELD_R + 3 * i + j] = r[i, j]
 
 
 @njit(cache=True)
-def aftnc_tra_post(k, p, mem, out, mass, grav, s2, s2_prev):
+def aftnc_tra_post(st):
     """The control law (48) from the estimate in out[OUT_EST:] (F2): v = ft - e1 - chi2 -
     F_g/m_v - F2_hat, u = m_v R_E2B v; holds f2 = v + F_g/m_v, u and S2."""
+    core = st.core
+    mem, out = core.mem, core.out
     ft = np.empty(3)
-    finite_time_terms(k, p, mem, out, ft)
+    finite_time_terms(core, ft)
     v = np.empty(3)
     for i in range(3):
-        v[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - grav[i] - out[OUT_EST + i]
+        v[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - st.grav[i] - out[OUT_EST + i]
     r = _held_matrix(mem)
     for i in range(3):
-        ui = mass * (r[i, 0] * v[0] + r[i, 1] * v[1] + r[i, 2] * v[2])
+        ui = st.mass * (r[i, 0] * v[0] + r[i, 1] * v[1] + r[i, 2] * v[2])
         out[OUT_CMD + i] = ui
         out[OUT_GEN + i] = ui
         mem[HELD_B + i] = ui
-        mem[HELD_A + i] = v[i] + grav[i]
-    s2_prev[:] = s2
+        mem[HELD_A + i] = v[i] + st.grav[i]
+    st.s2_prev[:] = st.s2
     mem[HAS_PREV] = 1.0
 
 
 @njit(cache=True)
-def aftnc_tra_step(xi, xi_dot, eta, rp, rv, ra, k, p, dt, mem, out, net_idx, net_mid,
-                   net_inv_half, net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s2,
-                   s2_prev, fs_x, fe_x, ff_x, fa, fb0, fb1, mass, grav, ell, target, u, hm, g,
-                   omega, ell_u, qp, wt, qsq, scal, leak_norms, sa, sw, max_rank, rtol, gain, c,
-                   eps):
+def aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     """One translational AFTNC step with the low-rank scheme: `aftnc_tra_pre`, the scheme's
     update (46) and adaptive step (48) on S2, then `aftnc_tra_post`. Writes ``out``."""
-    aftnc_tra_pre(xi, xi_dot, eta, rp, rv, ra, k, p, dt, mem, out, net_idx, net_mid,
-                  net_inv_half, net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s2,
-                  s2_prev, fs_x, fe_x, ff_x, fa, fb0, fb1, mass, grav, ell, target)
-    _kernels.lowrank_step(u, hm, g, omega, ell_u, qp, wt, qsq, scal, leak_norms, fs_x,
-                          target, sa, sw, max_rank, rtol)
+    pre, sc, ad = st.pre, st.scheme, st.adapt
+    aftnc_tra_pre(pre, xi, xi_dot, eta, rp, rv, ra)
+    lowrank_step(sc, pre.fs_x, pre.target)
+    out = pre.core.out
     est = np.empty(3)
-    scal[2] += _kernels.lowrank_adapt(u, hm, g, omega, ell_u, wt, leak_norms, int(scal[0]),
-                                      scal[1], s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, eps,
-                                      est)
+    lowrank_adapt(sc, pre.s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain, ad.c, ad.eps, est)
     out[OUT_EST:OUT_EST + 3] = est
-    _scheme_norms(g, omega, scal, leak_norms, out)
-    aftnc_tra_post(k, p, mem, out, mass, grav, s2, s2_prev)
+    _scheme_norms(sc, out)
+    aftnc_tra_post(pre)
 
 
 @njit(cache=True)
-def tra_applied(mem, force_b, mass, grav):
+def tra_applied(st, force_b):
     """The body force actually applied over the coming step: the held f2 = (R_E2B^T u +
     F_g)/m_v and u of the filtered f2 (45)."""
+    mem = st.core.mem
     if mem[HAS_PREV] != 0.0:
         f2 = np.empty(3)
         _transpose_times(_held_matrix(mem), force_b, f2)
         for i in range(3):
-            mem[HELD_A + i] = f2[i] / mass + grav[i]
+            mem[HELD_A + i] = f2[i] / st.mass + st.grav[i]
             mem[HELD_B + i] = force_b[i]
 
 
@@ -357,12 +452,10 @@ def tra_applied(mem, force_b, mass, grav):
 
 
 @njit(cache=True)
-def _anc_network(v, net_idx, net_mid, net_inv_half, net_starts, net_a_t, net_row_lo,
-                 net_row_hi, net_b, s, w, gain, c, out):
+def _anc_network(v, net, s, w, gain, c, out):
     """S = S(v) into s, the estimate W^T S into out, then the sigma-modification step of W
     ((49), (50)); out gets |W| after the step (and NaN for |L|: ANC has none)."""
-    _kernels.rbf_bank(v, net_idx, net_mid, net_inv_half, net_starts, net_a_t, net_row_lo,
-                      net_row_hi, net_b, s)
+    rbf_bank(v, net, s)
     est = np.empty(3)
     _kernels.sigma_mod_step(w, s, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, est)
     out[OUT_EST:OUT_EST + 3] = est
@@ -371,42 +464,146 @@ def _anc_network(v, net_idx, net_mid, net_inv_half, net_starts, net_a_t, net_row
 
 
 @njit(cache=True)
-def anc_rot_step(eta, eta_dot, rp, rv, ra, k, dt, mem, out, net_idx, net_mid, net_inv_half,
-                 net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s13, w13, gain, c):
+def anc_rot_step(st, eta, eta_dot, rp, rv, ra):
     """(49): alpha1 = eta_d_dot - K1 z1, tau = -K3 z2 - z1 - W^T S13, tau_b = R1^-T tau, then
-    dW = Gamma (S13 z2^T - c W) (one Euler step). The net_* arrays read S13's inputs from
+    dW = Gamma (S13 z2^T - c W) (one Euler step). The net reads S13's inputs from
     `_rotational_inputs` (an `RBFBank` of S13 alone). Writes ``out``."""
-    backstep(eta, eta_dot, rp, rv, ra, k, 1.0, False, dt, mem, out)
-    _anc_network(_rotational_inputs(eta, eta_dot, out), net_idx, net_mid, net_inv_half,
-                 net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s13, w13, gain, c, out)
+    core = st.core
+    out = core.out
+    backstep(eta, eta_dot, rp, rv, ra, core, False)
+    _anc_network(_rotational_inputs(eta, eta_dot, out), st.net, st.s13, st.w13, st.gain,
+                 st.c, out)
     tau = np.empty(3)
     for i in range(3):
-        tau[i] = -k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - out[OUT_EST + i]
+        tau[i] = -core.k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - out[OUT_EST + i]
         out[OUT_GEN + i] = tau[i]
-    body_torque(eta, tau, out[OUT_CMD:OUT_CMD + 3])
-    mem[HAS_PREV] = 1.0
+    frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
+    core.mem[HAS_PREV] = 1.0
 
 
 @njit(cache=True)
-def anc_tra_step(xi, xi_dot, eta, rp, rv, ra, k, dt, mem, out, net_idx, net_mid, net_inv_half,
-                 net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s2, w, gain, c, mass,
-                 grav):
+def anc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     """(50): alpha2 = xi_d_dot - K1 e1, u = m_v R_E2B (-K3 e2 - e1 - F_g/m_v - W^T S2), then
     dW = Gamma (S2 e2^T - c W). Writes ``out``."""
-    backstep(xi, xi_dot, rp, rv, ra, k, 1.0, False, dt, mem, out)
+    core = st.core
+    out = core.out
+    backstep(xi, xi_dot, rp, rv, ra, core, False)
     v = np.empty(6)
     for i in range(3):
         v[i] = abs(xi_dot[i]) * xi_dot[i]
         v[3 + i] = out[OUT_ALPHA_DOT + i]
-    _anc_network(v, net_idx, net_mid, net_inv_half, net_starts, net_a_t, net_row_lo,
-                 net_row_hi, net_b, s2, w, gain, c, out)
+    _anc_network(v, st.net, st.s2, st.w, st.gain, st.c, out)
     vv = np.empty(3)
     for i in range(3):
-        vv[i] = -k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - grav[i] - out[OUT_EST + i]
+        vv[i] = -core.k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - st.grav[i] \
+            - out[OUT_EST + i]
     r = np.empty((3, 3))
-    rot_e2b_into(eta, r)
+    frames.rot_e2b_into(eta, r)
     for i in range(3):
-        ui = mass * (r[i, 0] * vv[0] + r[i, 1] * vv[1] + r[i, 2] * vv[2])
+        ui = st.mass * (r[i, 0] * vv[0] + r[i, 1] * vv[1] + r[i, 2] * vv[2])
         out[OUT_CMD + i] = ui
         out[OUT_GEN + i] = ui
-    mem[HAS_PREV] = 1.0
+    core.mem[HAS_PREV] = 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# The 6-DOF controller (the flight loop's controller stage for the built-ins)
+
+
+def rot_step(st, eta, eta_dot, rp, rv, ra):
+    """The rotational subsystem's step (`aftnc_rot_step` or `anc_rot_step`, by state type)."""
+
+
+def tra_step(st, xi, xi_dot, eta, rp, rv, ra):
+    """The translational subsystem's step (`aftnc_tra_step` or `anc_tra_step`)."""
+
+
+def core_of(st):
+    """The `Core` of a subsystem state."""
+
+
+def applied_torque(st, torque_b):
+    """Tell the rotational subsystem the applied body torque (AFTNC's filters; ANC: none)."""
+
+
+def applied_force(st, force_b):
+    """Tell the translational subsystem the applied body force (AFTNC's filters; ANC: none)."""
+
+
+def _is(x, cls):
+    return getattr(x, "instance_class", None) is cls
+
+
+@overload(rot_step)
+def _rot_step(st, eta, eta_dot, rp, rv, ra):
+    if _is(st, AftncRot):
+        return lambda st, eta, eta_dot, rp, rv, ra: aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
+    if _is(st, AncRot):
+        return lambda st, eta, eta_dot, rp, rv, ra: anc_rot_step(st, eta, eta_dot, rp, rv, ra)
+
+
+@overload(tra_step)
+def _tra_step(st, xi, xi_dot, eta, rp, rv, ra):
+    if _is(st, AftncTra):
+        return lambda st, xi, xi_dot, eta, rp, rv, ra: aftnc_tra_step(st, xi, xi_dot, eta, rp,
+                                                                       rv, ra)
+    if _is(st, AncTra):
+        return lambda st, xi, xi_dot, eta, rp, rv, ra: anc_tra_step(st, xi, xi_dot, eta, rp,
+                                                                     rv, ra)
+
+
+@overload(core_of)
+def _core_of(st):
+    if _is(st, AftncRot) or _is(st, AftncTra):
+        return lambda st: st.pre.core
+    if _is(st, AncRot) or _is(st, AncTra):
+        return lambda st: st.core
+
+
+@overload(applied_torque)
+def _applied_torque(st, torque_b):
+    if _is(st, AftncRot):
+        return lambda st, torque_b: rot_applied(st.pre.core, torque_b)
+    if _is(st, AncRot):
+        return lambda st, torque_b: None
+
+
+@overload(applied_force)
+def _applied_force(st, force_b):
+    if _is(st, AftncTra):
+        return lambda st, force_b: tra_applied(st.pre, force_b)
+    if _is(st, AncTra):
+        return lambda st, force_b: None
+
+
+@njit(cache=True)
+def sixdof_update(ck, seen, ref, wrench, signals):
+    """One 6-DOF step from the measured state vector ``seen`` (15,) and the reference row
+    ``ref`` (2, 3, 3): both subsystems, the wrench [u; tau_b] into ``wrench`` (6,) and the
+    `SIGNALS` into ``signals``."""
+    rot_step(ck.rot, seen[6:9], seen[9:12], ref[0, 0], ref[0, 1], ref[0, 2])
+    tra_step(ck.tra, seen[0:3], seen[3:6], seen[6:9], ref[1, 0], ref[1, 1], ref[1, 2])
+    ro, to = core_of(ck.rot).out, core_of(ck.tra).out
+    for i in range(3):
+        wrench[i] = to[OUT_CMD + i]
+        wrench[3 + i] = ro[OUT_CMD + i]
+        signals[i] = ro[OUT_ALPHA + i]
+        signals[3 + i] = ro[OUT_ALPHA_DOT + i]
+        signals[6 + i] = to[OUT_ALPHA_DOT + i]
+        signals[9 + i] = ro[OUT_EST + i]
+        signals[12 + i] = to[OUT_EST + i]
+    signals[15] = ro[OUT_WNORM]
+    signals[16] = to[OUT_WNORM]
+    signals[17] = ro[OUT_LNORM]
+    signals[18] = to[OUT_LNORM]
+
+
+@njit(cache=True)
+def sixdof_applied(ck, achieved):
+    """The wrench [u; tau_b] (6,) applied over the coming step when the demand was cut: the
+    filters see it (AFTNC) and the integral terms chi1, chi2 hold this step (conditional
+    integration, an anti-windup)."""
+    applied_torque(ck.rot, achieved[3:6])
+    applied_force(ck.tra, achieved[0:3])
+    hold_integral(core_of(ck.rot))
+    hold_integral(core_of(ck.tra))

@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._native import BoundKernel
 from ..estimation import EstimationErrorScheme, Excitation, FirstOrderFilter, LowRankScheme
+from ..references import RefSample
 from ..state import VehicleParams
-from ..trajectories import RefSample
 from . import _fused
-from .base import _Subsystem, gravity_term
+from .base import _Subsystem, as_input, gravity_term
 from .common import SubsystemOutput, rotational_bank, translational_network
 from .gains import RotationalGains, TranslationalGains
 
@@ -31,16 +32,14 @@ from .gains import RotationalGains, TranslationalGains
 L_EPS = 1e-9
 
 
-def _scheme_args(scheme: LowRankScheme, gain: float, c: float) -> tuple:
-    """The low-rank scheme's part of a fused step's arguments."""
-    a, w = scheme.decay
-    return (*scheme.arrays, a, w, scheme.max_rank, scheme.rtol, gain, c, L_EPS)
-
-
 def _dense_norms(scheme, out: np.ndarray) -> None:
-    """|W_hat| and |L| of the step into out (the fused steps compute them themselves)."""
+    """|W_hat| and |L| of the step into out (the compiled steps compute them themselves)."""
     out[_fused.OUT_WNORM] = scheme.weight_norm()
     out[_fused.OUT_LNORM] = float(np.sqrt(scheme.leak_norms @ scheme.leak_norms))
+
+
+def _filters(f: FirstOrderFilter) -> _fused.Filters:
+    return _fused.Filters(*f.coefficients)
 
 
 class RotationalAFTNC(_Subsystem):
@@ -53,12 +52,9 @@ class RotationalAFTNC(_Subsystem):
         fast: low-rank P1 (True) or the dense oracle (False).
 
     Attributes:
-        compiled: with the low-rank scheme, run the whole step as one compiled call (True,
-            the default); False calls the scheme's own methods between the compiled parts
-            (the same arithmetic; lets a test observe or replace the scheme's calls).
+        kernel: the compiled step's state (`tiltquad.control._fused.AftncRot`) with the
+            low-rank scheme; None with the dense oracle (a Python step, for checks).
     """
-
-    compiled = True
 
     def __init__(
         self, gains: RotationalGains | None = None, dt: float = 1e-3, *, seed: int = 0,
@@ -76,6 +72,10 @@ class RotationalAFTNC(_Subsystem):
         self._s1 = np.zeros(3 * m)
         self._s1_prev = np.zeros(3 * m)
         self._s13 = slice(2 * m, 3 * m)
+        self._step = BoundKernel(_fused.aftnc_rot_step)
+        self._pre = BoundKernel(_fused.aftnc_rot_pre)
+        self._post = BoundKernel(_fused.aftnc_rot_post)
+        self._applied = BoundKernel(_fused.rot_applied)
         super().__init__(gains, dt)
 
     def reset(self) -> None:
@@ -86,25 +86,26 @@ class RotationalAFTNC(_Subsystem):
         self.scheme = EstimationErrorScheme(3 * m, g.delta, self.dt, fast=self.fast)
         self._fs = FirstOrderFilter(g.ell, self.dt, np.zeros(3 * m))
         self._ftau = FirstOrderFilter(g.ell, self.dt, np.zeros(3))
-        self._pre_args = (
-            self._k, self.power, self.dt, self._mem, self._out, *self.bank.kernel_args,
-            self._s1, self._s1_prev, self._fs.x, self._ftau.x, *self._fs.coefficients,
-            self._c_s, self._c_f, self._s11_mask, self._s1f,
-        )
-        self._fused_args = None
+        self.pre_kernel = _fused.AftncRotPre(
+            self.core, self.bank.kernel, self._s1, self._s1_prev, self._fs.x, self._ftau.x,
+            _filters(self._fs), self._c_s, self._c_f, self._s11_mask, self._s1f)
+        self.kernel = None
         if isinstance(self.scheme, LowRankScheme):
-            self._fused_args = self._pre_args + _scheme_args(
-                self.scheme, self.dt * g.gamma, g.c) + (self._s13.start,)
+            self.kernel = _fused.AftncRot(
+                self.pre_kernel, self.scheme.state,
+                _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, self._s13.start))
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
         """One control step from the measured eta, eta_dot (rad, rad/s) and eta_d; returns
         the body torque tau_b and the step's signals."""
-        if self.compiled and self._fused_args is not None:
-            _fused.aftnc_rot_step(eta, eta_dot, ref.pos, ref.vel, ref.acc, *self._fused_args)
+        eta, eta_dot = as_input(eta), as_input(eta_dot)
+        rp, rv, ra = as_input(ref.pos), as_input(ref.vel), as_input(ref.acc)
+        if self.kernel is not None:
+            self._step(self.kernel, eta, eta_dot, rp, rv, ra)
             return self._output()
         # The dense oracle: the same steps around the numpy scheme.
         g, out = self.gains, self._out
-        _fused.aftnc_rot_pre(eta, eta_dot, ref.pos, ref.vel, ref.acc, *self._pre_args)
+        self._pre(self.pre_kernel, eta, eta_dot, rp, rv, ra)
         self.scheme.update(self._s1f, self._ftau.x)
         # Adaptive law (30): dW_ci = Gamma (S1bar z2i - c P^T L_i / |L_i|), S1bar = [0; 0; S13];
         # the estimate W_hat^T S1bar of F13 uses the weights before the step.
@@ -112,15 +113,14 @@ class RotationalAFTNC(_Subsystem):
             self._s1[self._s13], out[_fused.OUT_ERR2:_fused.OUT_ERR2 + 3].copy(),
             self.dt * g.gamma, g.c, L_EPS, self._s13)
         _dense_norms(self.scheme, out)
-        _fused.aftnc_rot_post(eta, self._k, self.power, self._mem, out, self._s1,
-                              self._s1_prev)
+        self._post(self.pre_kernel, eta)
         return self._output()
 
     def applied(self, torque_b: np.ndarray) -> None:
         """Tell the controller the body torque (3,) actually applied over the coming step
         (after allocation limits); the filtered torque tau^fl of (27) must see what the
         plant received. Without this call it is the demanded torque."""
-        _fused.rot_applied(self._mem, np.asarray(torque_b, dtype=float))
+        self._applied(self.core, as_input(torque_b))
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P1."""
@@ -138,10 +138,8 @@ class TranslationalAFTNC(_Subsystem):
         fast: low-rank P2 (True) or the dense oracle (False).
 
     Attributes:
-        compiled: as `RotationalAFTNC.compiled`.
+        kernel: as `RotationalAFTNC.kernel` (`tiltquad.control._fused.AftncTra`).
     """
-
-    compiled = True
 
     def __init__(
         self, params: VehicleParams, gains: TranslationalGains | None = None, dt: float = 1e-3,
@@ -155,6 +153,10 @@ class TranslationalAFTNC(_Subsystem):
         self._s2 = np.zeros(gains.nodes)
         self._s2_prev = np.zeros(gains.nodes)
         self._target = np.zeros(3)
+        self._step = BoundKernel(_fused.aftnc_tra_step)
+        self._pre = BoundKernel(_fused.aftnc_tra_pre)
+        self._post = BoundKernel(_fused.aftnc_tra_post)
+        self._applied = BoundKernel(_fused.tra_applied)
         super().__init__(gains, dt)
 
     def reset(self) -> None:
@@ -164,41 +166,40 @@ class TranslationalAFTNC(_Subsystem):
         self._fs = FirstOrderFilter(g.ell, self.dt, np.zeros(g.nodes))
         self._fe = FirstOrderFilter(g.ell, self.dt, np.zeros(3))
         self._ff = FirstOrderFilter(g.ell, self.dt, np.zeros(3))
-        self._pre_args = (
-            self._k, self.power, self.dt, self._mem, self._out, *self.net.kernel_args,
-            self._s2, self._s2_prev, self._fs.x, self._fe.x, self._ff.x,
-            *self._fs.coefficients, float(self.params.mass), self._g, g.ell, self._target,
-        )
-        self._fused_args = None
+        self.pre_kernel = _fused.AftncTraPre(
+            self.core, self.net.kernel, self._s2, self._s2_prev, self._fs.x, self._fe.x,
+            self._ff.x, _filters(self._fs), float(self.params.mass), self._g, g.ell,
+            self._target)
+        self.kernel = None
         if isinstance(self.scheme, LowRankScheme):
-            self._fused_args = self._pre_args + _scheme_args(self.scheme, self.dt * g.gamma,
-                                                             g.c)
+            self.kernel = _fused.AftncTra(self.pre_kernel, self.scheme.state,
+                                          _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, 0))
 
     def update(
         self, xi: np.ndarray, xi_dot: np.ndarray, eta: np.ndarray, ref: RefSample
     ) -> SubsystemOutput:
         """One control step from the measured xi, xi_dot (m, m/s), eta (rad) and xi_d;
         returns the body force u and the step's signals."""
-        if self.compiled and self._fused_args is not None:
-            _fused.aftnc_tra_step(xi, xi_dot, eta, ref.pos, ref.vel, ref.acc, *self._fused_args)
+        xi, xi_dot, eta = as_input(xi), as_input(xi_dot), as_input(eta)
+        rp, rv, ra = as_input(ref.pos), as_input(ref.vel), as_input(ref.acc)
+        if self.kernel is not None:
+            self._step(self.kernel, xi, xi_dot, eta, rp, rv, ra)
             return self._output()
         g, out = self.gains, self._out
-        _fused.aftnc_tra_pre(xi, xi_dot, eta, ref.pos, ref.vel, ref.acc, *self._pre_args)
+        self._pre(self.pre_kernel, xi, xi_dot, eta, rp, rv, ra)
         self.scheme.update(self._fs.x, self._target)
         out[_fused.OUT_EST:_fused.OUT_EST + 3] = self.scheme.estimate_then_adapt(
             self._s2, out[_fused.OUT_ERR2:_fused.OUT_ERR2 + 3].copy(), self.dt * g.gamma, g.c,
             L_EPS)
         _dense_norms(self.scheme, out)
-        _fused.aftnc_tra_post(self._k, self.power, self._mem, out, float(self.params.mass),
-                              self._g, self._s2, self._s2_prev)
+        self._post(self.pre_kernel)
         return self._output()
 
     def applied(self, force_b: np.ndarray) -> None:
         """Tell the controller the body force (3,) actually applied over the coming step
         (after allocation limits), so that the filtered f2 of (45)-(46) sees what the plant
         received. Without this call it is the demanded force."""
-        _fused.tra_applied(self._mem, np.asarray(force_b, dtype=float),
-                           float(self.params.mass), self._g)
+        self._applied(self.pre_kernel, as_input(force_b))
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P2."""

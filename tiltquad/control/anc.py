@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._native import BoundKernel
 from ..rbf import RBFBank
+from ..references import RefSample
 from ..state import VehicleParams
-from ..trajectories import RefSample
 from . import _fused
-from .base import _Subsystem, gravity_term
+from .base import _Subsystem, as_input, gravity_term
 from .common import (
     ROTATIONAL_INPUTS,
     SubsystemOutput,
@@ -38,9 +39,11 @@ class RotationalANC(_Subsystem):
         self._bank13 = RBFBank([self.net13], [ROTATIONAL_INPUTS[2]])
         self.w13 = np.zeros((gains.nodes, 3))
         self._s13 = np.zeros(gains.nodes)
+        self._step = BoundKernel(_fused.anc_rot_step)
         super().__init__(gains, dt)
-        self._args = (self._k, self.dt, self._mem, self._out, *self._bank13.kernel_args,
-                      self._s13, self.w13, self.dt * gains.gamma, gains.c)
+        #: The compiled step's state (`tiltquad.control._fused.AncRot`).
+        self.kernel = _fused.AncRot(self.core, self._bank13.kernel, self._s13, self.w13,
+                                    self.dt * gains.gamma, gains.c)
 
     def reset(self) -> None:
         super().reset()
@@ -48,7 +51,8 @@ class RotationalANC(_Subsystem):
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
         """One control step; see `RotationalAFTNC.update`."""
-        _fused.anc_rot_step(eta, eta_dot, ref.pos, ref.vel, ref.acc, *self._args)
+        self._step(self.kernel, as_input(eta), as_input(eta_dot), as_input(ref.pos),
+                   as_input(ref.vel), as_input(ref.acc))
         return self._output()
 
 
@@ -66,9 +70,11 @@ class TranslationalANC(_Subsystem):
         self._g = gravity_term(params)
         self.w = np.zeros((gains.nodes, 3))
         self._s2 = np.zeros(gains.nodes)
+        self._step = BoundKernel(_fused.anc_tra_step)
         super().__init__(gains, dt)
-        self._args = (self._k, self.dt, self._mem, self._out, *self.net.kernel_args, self._s2,
-                      self.w, self.dt * gains.gamma, gains.c, float(params.mass), self._g)
+        #: The compiled step's state (`tiltquad.control._fused.AncTra`).
+        self.kernel = _fused.AncTra(self.core, self.net.kernel, self._s2, self.w,
+                                    self.dt * gains.gamma, gains.c, float(params.mass), self._g)
 
     def reset(self) -> None:
         super().reset()
@@ -78,5 +84,6 @@ class TranslationalANC(_Subsystem):
         self, xi: np.ndarray, xi_dot: np.ndarray, eta: np.ndarray, ref: RefSample
     ) -> SubsystemOutput:
         """One control step; see `TranslationalAFTNC.update`."""
-        _fused.anc_tra_step(xi, xi_dot, eta, ref.pos, ref.vel, ref.acc, *self._args)
+        self._step(self.kernel, as_input(xi), as_input(xi_dot), as_input(eta),
+                   as_input(ref.pos), as_input(ref.vel), as_input(ref.acc))
         return self._output()

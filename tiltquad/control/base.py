@@ -14,16 +14,24 @@ import math
 
 import numpy as np
 
+from .._native import BoundKernel
 from ..state import VehicleParams
 from . import _fused
 from .common import SubsystemOutput
 from .gains import RotationalGains, TranslationalGains
 
 
+def as_input(x: np.ndarray) -> np.ndarray:
+    """A new writable C-contiguous float array (3,) of a 3-vector input: the one argument type
+    the subsystems' bound kernels take."""
+    return np.array(x, dtype=float)
+
+
 class _Subsystem:
     """State of one subsystem controller: ``_mem`` (chi, chi before the step's increment,
     the last e2, the values held over the step; layout in `_fused`), ``_out`` (the last
-    step's outputs) and the gains as a (6, 3) array K1 ... K6."""
+    step's outputs) and the gains as a (6, 3) array K1 ... K6; ``core`` is them as the
+    compiled steps take them (`tiltquad.control._fused.Core`)."""
 
     def __init__(self, gains: RotationalGains | TranslationalGains, dt: float) -> None:
         if not (math.isfinite(dt) and dt > 0):
@@ -35,6 +43,8 @@ class _Subsystem:
                            dtype=float)
         self._mem = np.zeros(_fused.MEM_SIZE)
         self._out = np.zeros(_fused.OUT_SIZE)
+        self.core = _fused.Core(self._k, self.power, self.dt, self._mem, self._out)
+        self._hold = BoundKernel(_fused.hold_integral)
         self.reset()
 
     def reset(self) -> None:
@@ -45,8 +55,7 @@ class _Subsystem:
     def hold_integral(self) -> None:
         """Undo this step's increment of chi (conditional integration, an anti-windup used
         only while the actuators cannot deliver the demand; the paper has no limits)."""
-        mem = self._mem
-        mem[_fused.CHI:_fused.CHI + 3] = mem[_fused.CHI_BEFORE:_fused.CHI_BEFORE + 3]
+        self._hold(self.core)
 
     @property
     def chi(self) -> np.ndarray:

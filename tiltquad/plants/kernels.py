@@ -49,6 +49,7 @@ from .._native import call_hook, call_mj_step
 MUJOCO_PARAMS = np.dtype([
     ("h", "f8"),             # physics step, s
     ("substeps", "i8"),      # physics steps since reset
+    ("steps", "i8"),         # control steps since reset
     ("acc", "f8", (6,)),     # qvel change per second over the previous physics step
     ("vel0", "f8", (6,)),    # the free joint's qvel at the start of the current physics step
     ("wrench", "f8", (6,)),  # ideal body wrench u (N), tau_b (N m); 0 in actuator mode
@@ -121,9 +122,9 @@ class MujocoKernel(NamedTuple):
     flags: np.ndarray         # (1,) int32 view of model.opt.disableflags
     contact_bit: int          # mjDSBL_CONTACT
     binding_step: int         # Callback: one mj_step through the bindings
+    floor_check: int          # Callback: 1 if a vehicle geom touches the floor
     state: np.ndarray         # (15,) state vector after the last physics step
     speed: np.ndarray         # (n,) commanded rotor speeds, rad/s
-    log: MujocoLog
 
 
 #: Parameters of the paper plant (a structured array of one record).
@@ -322,6 +323,7 @@ def mujoco_advance(pk):
         if status != OK:
             p.failed = 1
             return status, s
+    p.steps += 1
     return OK, pk.n_sub
 
 
@@ -377,10 +379,10 @@ def mujoco_wrench(pk, wrench):
 
 
 @njit(cache=True)
-def mujoco_log_row(pk, j):
-    """Row j of the MuJoCo columns: the current pose and gimbal angles, the lagged thrusts and
-    the rotor speeds commanded at this step."""
-    lg = pk.log
+def mujoco_log_row(pk, lg, j):
+    """Row j of the MuJoCo columns ``lg`` (a `MujocoLog`): the current pose and gimbal angles,
+    the lagged thrusts and the rotor speeds commanded so far (`log_command` overwrites them
+    with this step's command)."""
     for i in range(4):
         lg.quat[j, i] = pk.free_qpos[3 + i]
     for i in range(pk.rotors.shape[0]):
@@ -484,8 +486,19 @@ def advance(pk):
     """One control period; returns (status, physics step of a failure or the substep count)."""
 
 
-def log_row(pk, j):
-    """The plant's own log columns of row j (none for the paper plant)."""
+def log_command(pk, lg, j):
+    """The rotor speeds commanded at step j into the plant's log columns (after the act
+    stage)."""
+
+
+def touching_floor(pk):
+    """Whether a vehicle geom touches the floor after the last physics step (MuJoCo's own
+    contacts, through the plant's callback; only asked while contact detection is on)."""
+
+
+def log_row(pk, lg, j):
+    """The plant's own log columns ``lg`` of row j (a `MujocoLog`; None for the paper
+    plant, which has none)."""
 
 
 def _is(pk, cls):
@@ -535,12 +548,35 @@ def _advance(pk):
         return impl
 
 
-@overload(log_row)
-def _log_row(pk, j):
-    if _is(pk, MujocoKernel):
-        return lambda pk, j: mujoco_log_row(pk, j)
+@overload(log_command)
+def _log_command(pk, lg, j):
+    if _is(pk, MujocoKernel) and _is(lg, MujocoLog):
+        def impl(pk, lg, j):
+            for i in range(pk.speed.shape[0]):
+                lg.rotor_speed[j, i] = pk.speed[i]
+        return impl
     if _is(pk, PaperKernel):
-        return lambda pk, j: None
+        return lambda pk, lg, j: None
+
+
+@overload(touching_floor)
+def _touching_floor(pk):
+    if _is(pk, MujocoKernel):
+        def impl(pk):
+            if pk.params[0].collide == 0 and pk.params[0].gate != 0:
+                return False
+            return call_hook(pk.floor_check, 0) != 0
+        return impl
+    if _is(pk, PaperKernel):
+        return lambda pk: False
+
+
+@overload(log_row)
+def _log_row(pk, lg, j):
+    if _is(pk, MujocoKernel) and _is(lg, MujocoLog):
+        return lambda pk, lg, j: mujoco_log_row(pk, lg, j)
+    if _is(pk, PaperKernel):
+        return lambda pk, lg, j: None
 
 
 # Python entry points of the plants' own step methods (the same functions as the loop's).
@@ -579,3 +615,22 @@ def mujoco_state(pk):
     """Recompute the state vector from qpos, qvel (after a direct write of the state)."""
     state_vector(pk.free_qpos, pk.free_qvel, pk.state)
     return contact_needed(pk, False)
+
+
+@njit(cache=True)
+def pack_command(servo, push, speed):
+    """[servo; push; speed] as one new float array, or an empty array if the three lengths
+    differ, a value is not finite or a speed is negative (`ActuatorCommand`'s checks; the
+    caller then finds the field to name)."""
+    n = servo.shape[0]
+    if push.shape[0] != n or speed.shape[0] != n:
+        return np.empty(0)
+    out = np.empty(3 * n)
+    for i in range(n):
+        a, b, w = float(servo[i]), float(push[i]), float(speed[i])
+        if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(w)) or w < 0.0:
+            return np.empty(0)
+        out[i] = a
+        out[n + i] = b
+        out[2 * n + i] = w
+    return out

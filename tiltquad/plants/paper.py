@@ -1,8 +1,5 @@
-"""Plants behind one interface: `PaperPlant`, the paper's own model (eq. 3); the MuJoCo plant
-lives in `tiltquad.mujoco_plant` and follows the same `Plant` protocol.
-
-PaperPlant integrates eq. (3) for the full 6-DOF vehicle, the two subsystems coupled through
-R_E2B(eta):
+"""`PaperPlant`: the paper's own model, eq. (3), for the full 6-DOF vehicle, the two subsystems
+coupled through R_E2B(eta):
 
     J(eta) eta_ddot + C(eta, eta_dot) eta_dot = R1^T (tau_b + tau_f^b)
     m_v xi_ddot = R_E2B^T u + F_g + F_f
@@ -20,65 +17,41 @@ equations and the open points cited here are in docs/equations.md):
 
 Integrator: classical Runge-Kutta 4 with the wrench (u, tau_b, both body frame) held over each
 control step (zero-order hold, as a real actuator command) and the time-varying parameters
-evaluated at the stage times. The dynamics are smooth with time scales of 0.1 s or more, so
-RK4 at 1 ms has a local error far below 1e-9 rad and the plant is an accurate oracle for the
-MuJoCo cross-check; ``substeps`` subdivides the control step if a user wants it finer.
+evaluated at the stage times (`tiltquad.plants.kernels.paper_rk4`). The dynamics are smooth
+with time scales of 0.1 s or more, so RK4 at 1 ms has a local error far below 1e-9 rad and the
+plant is an accurate oracle for the MuJoCo cross-check; ``substeps`` subdivides the control
+step if a user wants it finer.
+
+Also here: the true F13 and F2 of a flight (eqs. (23), (43)), evaluated after the fact from
+the plant's true parameters.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from . import _kernels, frames
-from .state import State, VehicleParams, Wrench
-from .uncertainty import Sinusoids, Uncertainty
-
-
-class Plant(Protocol):
-    """What `tiltquad.sim.simulate` needs of a plant.
-
-    Attributes:
-        dt: the control period, s.
-        params: nominal vehicle parameters (mass, inertia, gravity).
-        uncertainty: the true time-varying parameters.
-    """
-
-    dt: float
-    params: VehicleParams
-    uncertainty: Uncertainty
-
-    def reset(self) -> State:
-        """Back to the initial state; returns it."""
-        ...
-
-    def step(self, command: Any) -> State:
-        """Apply ``command`` over one control period; returns the new state."""
-        ...
+from .. import frames
+from ..state import State, VehicleParams, Wrench, state_from_vector
+from ..uncertainty import Sinusoids, Uncertainty
+from . import kernels as kern
 
 
 def damping_torque(omega_b: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Body-frame rotational damping tau_f^b = -g |omega_b| omega_b, (3,), N m (Table 1)."""
+    """Body-frame rotational damping tau_f^b = -g |omega_b| omega_b, (3,) or (N, 3), N m
+    (Table 1)."""
     return -g * np.abs(omega_b) * omega_b
 
 
 def damping_force(xi_dot: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """World-frame translational damping F_f = -d |xi_dot| xi_dot, (3,), N (Table 2)."""
+    """World-frame translational damping F_f = -d |xi_dot| xi_dot, (3,) or (N, 3), N
+    (Table 2)."""
     return -d * np.abs(xi_dot) * xi_dot
 
 
-def _body_rates(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
-    """omega_b = R1(eta) eta_dot, eq. (2), in scalar arithmetic; (3,), rad/s."""
-    phi, theta, _ = eta.tolist()
-    dphi, dtheta, dpsi = eta_dot.tolist()
-    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
-    return np.array([dphi - st * dpsi, cf * dtheta + sf * ct * dpsi,
-                     -sf * dtheta + cf * ct * dpsi])
-
-
-def _initial_vector(name: str, value: Any) -> np.ndarray:
+def initial_vector(name: str, value: Any) -> np.ndarray:
     """``value`` (xi0 or eta0 of a plant) as a new float array (3,), zeros for None.
 
     Raises:
@@ -105,8 +78,7 @@ def _initial_vector(name: str, value: Any) -> np.ndarray:
 
 def _columns(s: Sinusoids) -> np.ndarray:
     """Per axis (mean, amplitude, omega, phase), shape (3, 4)."""
-    return np.ascontiguousarray(
-        np.array([s.mean, s.amplitude, s.omega, s.phase], dtype=float).T)
+    return np.array([s.mean, s.amplitude, s.omega, s.phase], dtype=float).T
 
 
 class PaperPlant:
@@ -119,6 +91,10 @@ class PaperPlant:
         substeps: RK4 steps per control period.
         xi0, eta0: initial position (m) and Euler angles (rad), shape (3,), finite (None:
             zeros); velocities start at zero (Sect. 4).
+
+    Attributes:
+        kernel: the `tiltquad.plants.kernels.PaperKernel` the flight loop steps (the plant's
+            own `step` runs the same kernel).
 
     Raises:
         ValueError: ``dt`` not positive, ``substeps`` not a positive integer, ``xi0`` or
@@ -136,40 +112,53 @@ class PaperPlant:
         xi0: np.ndarray | None = None,
         eta0: np.ndarray | None = None,
     ) -> None:
-        if not dt > 0:
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt}")
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
-        xi0 = _initial_vector("xi0", xi0)
-        eta0 = _initial_vector("eta0", eta0)
+        xi0 = initial_vector("xi0", xi0)
+        eta0 = initial_vector("eta0", eta0)
         self.params = params
         self.uncertainty = unc = uncertainty if uncertainty is not None else Uncertainty()
-        # The constants of the compiled right-hand side (`_kernels.paper_rhs`).
-        self._consts = (
-            float(params.mass), np.asarray(params.gravity, dtype=float),
-            np.asarray(params.inertia, dtype=float), _columns(unc.inertia_variation),
-            _columns(unc.rot_damping), _columns(unc.trans_damping),
-        )
         self.dt = float(dt)
         self.substeps = int(substeps)
+        p = np.zeros(1, dtype=kern.PAPER_PARAMS)
+        p["dt"], p["h"], p["substeps"] = self.dt, self.dt / self.substeps, self.substeps
+        p["mass"] = float(params.mass)
+        p["gravity"] = np.asarray(params.gravity, dtype=float)
+        p["i0"] = np.asarray(params.inertia, dtype=float)
+        p["inertia"] = _columns(unc.inertia_variation)
+        p["gdamp"] = _columns(unc.rot_damping)
+        p["ddamp"] = _columns(unc.trans_damping)
+        self.kernel = kern.PaperKernel(params=p, x=np.zeros(12), wrench=np.zeros(6))
         self._x0 = np.zeros(12)
         self._x0[0:3] = xi0
         self._x0[6:9] = eta0
         self.reset()
 
+    @property
+    def x(self) -> np.ndarray:
+        """The integrated state [xi, xi_dot, eta, eta_dot] (12,), a live view."""
+        return self.kernel.x
+
+    @property
+    def t(self) -> float:
+        """Time of the current state, s."""
+        return int(self.kernel.params[0]["steps"]) * self.dt
+
     def reset(self) -> State:
         """Back to the initial state at t = 0."""
-        self.t = 0.0
-        self._steps = 0
-        self.x = self._x0.copy()
+        self.kernel.params[0]["steps"] = 0
+        self.kernel.x[:] = self._x0
+        self.kernel.wrench[:] = 0.0
         return self.state
 
     @property
     def state(self) -> State:
         """The current `State`."""
-        x = self.x
-        eta, eta_dot = x[6:9].copy(), x[9:12].copy()
-        return State(self.t, x[0:3].copy(), x[3:6].copy(), eta, eta_dot, _body_rates(eta, eta_dot))
+        out = np.empty(15)
+        kern.paper_state(self.kernel, out)
+        return state_from_vector(self.t, out)
 
     def derivative(self, t: float, x: np.ndarray, wrench: Wrench) -> np.ndarray:
         """dx/dt of the state x = [xi, xi_dot, eta, eta_dot] (12,) under a body wrench.
@@ -177,22 +166,25 @@ class PaperPlant:
         eq. (3) is evaluated in its Newton-Euler form, I omega_dot + omega x I omega =
         tau_b + tau_f^b with omega = R1 eta_dot, then eta_ddot = R1^-1 (omega_dot - R1_dot
         eta_dot). For a frozen inertia this is the same equation as J eta_ddot + C eta_dot =
-        R1^T (tau_b + tau_f^b) (the tests check it against `frames.inertia_and_coriolis`),
-        compiled (`tiltquad._kernels.paper_rhs`) because RK4 calls it four times a step.
+        R1^T (tau_b + tau_f^b) (the tests check it against `frames.inertia_and_coriolis`).
         """
         out = np.empty(12)
-        _kernels.paper_rhs(t, np.asarray(x, dtype=float), wrench.force, wrench.torque,
-                           *self._consts, out)
+        kern.paper_rhs(float(t), np.asarray(x, dtype=float),
+                       np.asarray(wrench.force, dtype=float),
+                       np.asarray(wrench.torque, dtype=float), self.kernel.params[0], out)
         return out
 
     def step(self, command: Wrench) -> State:
-        """Hold the body wrench ``command`` over one control period; returns the new state."""
-        _kernels.paper_rk4(self.x, self.t, self.dt / self.substeps, self.substeps,
-                           np.asarray(command.force, dtype=float),
-                           np.asarray(command.torque, dtype=float), *self._consts)
-        self._steps += 1
-        self.t = self._steps * self.dt
-        return self.state
+        """Hold the body wrench ``command`` over one control period; returns the new state.
+
+        Raises:
+            ValueError: the wrench is not finite.
+        """
+        w = np.concatenate([np.asarray(command.force, dtype=float),
+                            np.asarray(command.torque, dtype=float)])
+        code, _, _ = kern.step_wrench(self.kernel, w)
+        if code:
+            raise ValueError(f"the wrench must be finite, got {w.tolist()}")
         return self.state
 
 
@@ -206,18 +198,8 @@ def true_f13(
     (N, 3), N m."""
     inertia = uncertainty.inertia(t, params.inertia)
     jm, c = frames.inertia_and_coriolis_batch(eta, eta_dot, inertia)
-    sf, cf = np.sin(eta[:, 0]), np.cos(eta[:, 0])
-    st, ct = np.sin(eta[:, 1]), np.cos(eta[:, 1])
-    # omega_b = R1 eta_dot and R1^T tau, eq. (2), row by row.
-    p = eta_dot[:, 0] - st * eta_dot[:, 2]
-    q = cf * eta_dot[:, 1] + sf * ct * eta_dot[:, 2]
-    r = -sf * eta_dot[:, 1] + cf * ct * eta_dot[:, 2]
-    tb = damping_torque(np.stack([p, q, r], axis=1), uncertainty.rot_damping(t))
-    tau_f = np.stack([
-        tb[:, 0],
-        cf * tb[:, 1] - sf * tb[:, 2],
-        -st * tb[:, 0] + sf * ct * tb[:, 1] + cf * ct * tb[:, 2],
-    ], axis=1)
+    omega_b = frames.body_rates(eta, eta_dot)
+    tau_f = frames.generalised_torque(eta, damping_torque(omega_b, uncertainty.rot_damping(t)))
     return (tau_f - np.einsum("nij,nj->ni", c, alpha1)
             - np.einsum("nij,nj->ni", jm, alpha1_dot))
 

@@ -1,4 +1,4 @@
-"""The MuJoCo plant: ``models/tiltquad.xml`` behind the `tiltquad.plants.Plant` interface.
+"""The MuJoCo plant: ``models/tiltquad.xml`` behind the `tiltquad.plants.Plant` protocol.
 
 `MujocoPlant` simulates the tilting quadcopter of the paper's Sect. 2 in MuJoCo and reports the
 state of eq. (3) (xi, xi_dot, eta, eta_dot, omega_b). The paper's "unknown" terms of Tables 1 and
@@ -44,7 +44,7 @@ physics substep. `reset` clears them all. No command reaches ``data.ctrl`` unles
 Invalid physics raises `PhysicsError` (as dm_control does): MuJoCo resets the data when qpos,
 qvel or qacc turn non-finite, which the plant detects after every physics step.
 
-Speed (none of it changes the trajectory by a single bit, tests/test_mujoco_plant.py):
+Speed (none of it changes the trajectory, tests/test_mujoco_plant.py):
 
 * a plant that loads its model itself (or ``physics_only=True``) steps the model's
   physics-only twin (`tiltquad.model.physics_model`: the visual-only geoms, materials and
@@ -52,22 +52,28 @@ Speed (none of it changes the trajectory by a single bit, tests/test_mujoco_plan
   complete model, for viewers and renderers (`MujocoPlant.render_data`);
 * contact detection runs only in physics steps where a collision geom can reach a floor
   plane (``mjDSBL_CONTACT`` otherwise; `MujocoPlant.forward`);
-* the Python work around ``mj_step`` (commands, mid-step forces, checks, state) is done by
-  compiled kernels (`tiltquad._plant_kernels`), the same arithmetic in the same order.
+* every per-step computation around ``mj_step`` (commands, mid-step forces, checks, state) is a
+  compiled kernel of `tiltquad.plants.kernels`, which the flight loop calls on the plant's
+  `MujocoPlant.kernel`: the plant's own `step` runs the same kernels.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from . import _plant_kernels as kern
-from . import frames
-from .model import (
+from .. import frames
+from .._native import (
+    BoundKernel,
+    Callback,
+    compiled_step_matches,
+    disableflags_view,
+    mj_step_address,
+)
+from ..model import (
     CORE_BODY,
     load_model,
     physics_model,
@@ -76,9 +82,11 @@ from .model import (
     vehicle_params,
     wrench_map,
 )
-from .plants import _initial_vector
-from .state import State, VehicleParams, Wrench
-from .uncertainty import Sinusoids, Uncertainty
+from ..state import State, VehicleParams, Wrench, state_from_vector
+from ..uncertainty import Sinusoids, Uncertainty
+from . import kernels as kern
+from .contact import floor_planes
+from .paper import initial_vector
 
 __all__ = ["ActuatorCommand", "MujocoPlant", "NonFiniteCommandError", "PhysicsError"]
 
@@ -92,11 +100,16 @@ _DIVERGENCE = (
     mujoco.mjtWarning.mjWARN_BADQACC,
 )
 _NO_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+_CALLBACK_GETTERS: list = []
 
-#: Slack of the contact gating on top of the bounding radius and the margins, m: covers the
-#: second-order motion h^2 |a| of a physics step up to |a| = 2e4 m/s^2 (module docstring of
-#: `tiltquad._plant_kernels.contact_needed`; the step's measured acceleration is added too).
-CONTACT_SLACK = 0.02
+
+def _mujoco_callbacks() -> bool:
+    """Whether any of MuJoCo's global ``mjcb_*`` callbacks is installed (then every physics
+    step goes through the bindings, which run them safely)."""
+    if not _CALLBACK_GETTERS:
+        _CALLBACK_GETTERS.extend(getattr(mujoco, name) for name in dir(mujoco)
+                                 if name.startswith("get_mjcb_"))
+    return any(get() is not None for get in _CALLBACK_GETTERS)
 
 
 class PhysicsError(RuntimeError):
@@ -195,126 +208,9 @@ class ActuatorCommand:
             )
 
 
-def _state_maker():
-    """make(t, o): ``State(t, o[0:3], o[3:6], o[6:9], o[9:12], o[12:15])``. State is a frozen
-    dataclass without __post_init__, so filling its __dict__ is all its __init__ does, at a
-    third of the cost (frozen __init__ goes through object.__setattr__ per field); if State
-    ever changes shape, the plain constructor is used."""
-    names = tuple(f.name for f in dataclasses.fields(State))
-    if (names != ("t", "xi", "xi_dot", "eta", "eta_dot", "omega_b")
-            or hasattr(State, "__post_init__") or hasattr(State, "__slots__")):
-        return lambda t, o: State(t, o[0:3], o[3:6], o[6:9], o[9:12], o[12:15])
-    new = object.__new__
-
-    def make(t: float, o: np.ndarray) -> State:
-        state = new(State)
-        fields = state.__dict__
-        fields["t"] = t
-        fields["xi"] = o[0:3]
-        fields["xi_dot"] = o[3:6]
-        fields["eta"] = o[6:9]
-        fields["eta_dot"] = o[9:12]
-        fields["omega_b"] = o[12:15]
-        return state
-
-    return make
-
-
-_make_state = _state_maker()
-
-
-def _read(view: np.ndarray | None, array: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """A copy of array[index]: of ``view`` (a slice view of it) when the entries are
-    contiguous, else by gathering."""
-    return view.copy() if view is not None else array[index]
-
-
-def _columns(s: Sinusoids) -> tuple[tuple[float, float, float, float], ...]:
-    """Per axis (mean, amplitude, omega, phase) as Python floats, for scalar hot-path code."""
-    return tuple(
-        tuple(float(v) for v in axis) for axis in zip(s.mean, s.amplitude, s.omega, s.phase)
-    )
-
-
-def _slice_or_index(index: np.ndarray) -> slice | np.ndarray:
-    """A slice when ``index`` is an arithmetic run of increasing ids (a view: cheaper to read
-    and write), else the index array itself."""
-    index = np.asarray(index)
-    if len(index) == 1:
-        return slice(int(index[0]), int(index[0]) + 1)
-    if len(index) > 1:
-        step = int(index[1] - index[0])
-        if step > 0 and np.all(np.diff(index) == step):
-            return slice(int(index[0]), int(index[-1]) + 1, step)
-    return index
-
-
-def _vehicle_radius(m: mujoco.MjModel, core: int, geoms: np.ndarray) -> float:
-    """A radius about the core body's origin that contains every point of ``geoms`` (the
-    vehicle's) at every joint configuration: per geom |geom_pos| + geom_rbound, plus per body
-    up the chain |body_pos| and 2 |jnt_pos| per hinge or ball joint (a rotation about an
-    anchor a moves a point by at most 2 |a| farther out). inf with a slide or free joint below
-    the core or a plane among ``geoms``."""
-    rotations = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_BALL))
-    radius = 0.0
-    for g in geoms:
-        if int(m.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE):
-            return math.inf
-        r = float(np.linalg.norm(m.geom_pos[g]) + m.geom_rbound[g])
-        b = int(m.geom_bodyid[g])
-        while b != core:
-            for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]):
-                if int(m.jnt_type[j]) not in rotations:
-                    return math.inf
-                r += 2.0 * float(np.linalg.norm(m.jnt_pos[j]))
-            r += float(np.linalg.norm(m.body_pos[b]))
-            b = int(m.body_parentid[b])
-        radius = max(radius, r)
-    return radius
-
-
-def _floor_planes(m: mujoco.MjModel, core: int) -> tuple[list[np.ndarray], float] | None:
-    """What the contact gating needs: the static planes the vehicle's geoms can collide with,
-    each as (unit normal, offset n . p), world frame, and the clearance (bounding radius of
-    the vehicle's collision geoms + the largest margin + `CONTACT_SLACK`), m. None when
-    contacts cannot be gated: explicit contact pairs, flexes, vehicle geoms of different
-    bodies that may collide with each other, another moving body that collides, or anything
-    but a static plane that the vehicle may collide with."""
-    if m.npair or m.nflex:
-        return None
-    contype, conaffinity = m.geom_contype, m.geom_conaffinity
-    mine = m.body_rootid[m.geom_bodyid] == core
-    colliding = (contype != 0) | (conaffinity != 0)
-    vehicle = np.flatnonzero(mine & colliding)
-    others = np.flatnonzero(~mine & colliding)
-
-    def compatible(a: int, b: int) -> bool:
-        return bool((contype[a] & conaffinity[b]) or (contype[b] & conaffinity[a]))
-
-    for i, a in enumerate(vehicle):
-        for b in vehicle[i + 1 :]:
-            if m.geom_bodyid[a] != m.geom_bodyid[b] and compatible(a, b):
-                return None
-    data = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, data)
-    planes, margin = [], float(m.geom_margin[vehicle].max(initial=0.0))
-    for g in others:
-        body = m.geom_bodyid[g]
-        if m.body_weldid[body] != 0 or m.body_mocapid[body] >= 0:
-            return None  # something else moves and collides: its contacts are not ours to gate
-        if not any(compatible(g, v) for v in vehicle):
-            continue
-        if int(m.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_PLANE):
-            return None
-        normal = data.geom_xmat[g].reshape(3, 3)[:, 2].copy()
-        planes.append(np.append(normal, normal @ data.geom_xpos[g]))
-        margin = max(margin, float(m.geom_margin[g]))
-    if m.opt.enableflags & mujoco.mjtEnableBit.mjENBL_OVERRIDE:
-        margin = max(margin, float(m.opt.o_margin))
-    radius = _vehicle_radius(m, core, vehicle)
-    if not math.isfinite(radius):
-        return None
-    return planes, radius + margin + CONTACT_SLACK
+def _columns(s: Sinusoids) -> np.ndarray:
+    """Per axis (mean, amplitude, omega, phase), shape (3, 4)."""
+    return np.array([s.mean, s.amplitude, s.omega, s.phase], dtype=float).T
 
 
 class MujocoPlant:
@@ -371,6 +267,8 @@ class MujocoPlant:
         contact_gating: whether contact detection is gated (False when ``gate_contacts`` is
             False, the model disables contacts itself, or it has other colliders than static
             planes, explicit pairs, flexes or possibly self-colliding vehicle geoms).
+        kernel: the `tiltquad.plants.kernels.MujocoKernel` the flight loop steps (views of
+            ``data`` and ``model``; the plant's own methods run the same kernels).
 
     Raises:
         TypeError: ``model`` is not None or a ``mujoco.MjModel`` (a path: load it with
@@ -402,8 +300,8 @@ class MujocoPlant:
                 f"model must be a mujoco.MjModel or None, got {type(model).__name__} {model!r}; "
                 "load an MJCF file with tiltquad.model.load_model(path)"
             )
-        x0 = _initial_vector("xi0", xi0)
-        eta = _initial_vector("eta0", eta0)
+        x0 = initial_vector("xi0", xi0)
+        eta = initial_vector("eta0", eta0)
         if physics_only is None:
             physics_only = model is None
         if model is None:
@@ -455,39 +353,13 @@ class MujocoPlant:
             float(self._thrust_max.min()),
         )
         self._wrench_map = wrench_map(geo)
-        self._thrust_act = _slice_or_index(geo.thrust_actuator_id)
-        self._servo_act = _slice_or_index(geo.servo_actuator_id)
-        self._push_act = _slice_or_index(geo.push_actuator_id)
         actadr = m.actuator_actadr[geo.thrust_actuator_id]
         if np.any(actadr < 0):
             raise ValueError("every thrust actuator must have an activation (the rotor lag)")
-        self._thrust_actadr = _slice_or_index(actadr)
-        self._servo_qposadr = geo.servo_qposadr.copy()
-        self._push_qposadr = geo.push_qposadr.copy()
+        self._thrust_actadr = np.asarray(actadr, dtype=np.int64)
+        self._thrust_act = np.asarray(geo.thrust_actuator_id, dtype=np.int64)
         self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
         self._vehicle_geom = m.body_rootid[m.geom_bodyid] == core
-        # Per rotor, for kern.set_controls: T_max, alive, stuck servo / push angle (NaN: not
-        # stuck), ctrl indices of thrust{i}, servo{i}, push{i}.
-        self._rotor = np.empty((n, 7))
-        self._rotor[:, 0] = self._thrust_max
-        self._rotor[:, 4] = geo.thrust_actuator_id
-        self._rotor[:, 5] = geo.servo_actuator_id
-        self._rotor[:, 6] = geo.push_actuator_id
-
-        # Cached views into MjData / MjModel for the hot path.
-        self._qpos_free = d.qpos[qadr : qadr + 7]
-        self._qvel_free = d.qvel[vadr : vadr + 6]
-        self._quat_view = d.qpos[qadr + 3 : qadr + 7]
-        self._xfrc = d.xfrc_applied[core]
-        self._core_inertia_view = m.body_inertia[core]
-        self._warning_count = d.warning.number  # a view of the counters
-        self._ctrl = d.ctrl
-        views = [(d.qpos, geo.servo_qposadr), (d.qpos, geo.push_qposadr), (d.act, actadr),
-                 (d.ctrl, geo.thrust_actuator_id)]
-        self._servo_view, self._push_view, self._thrust_view, self._thrust_ctrl_view = (
-            array[index] if isinstance(index := _slice_or_index(i), slice) else None
-            for array, i in views
-        )
 
         # Time-varying inertia: core = I_core(0) + variation(t), i.e. the whole vehicle's
         # zero-tilt inertia is I_v(t) = I_v(0) + variation(t) (docs/model.md).
@@ -507,34 +379,58 @@ class MujocoPlant:
                 )
 
         # Contact gating: the floor planes and the clearance (None: contacts always on).
-        gating = _floor_planes(m, core) if gate_contacts else None
+        gating = floor_planes(m, core) if gate_contacts else None
         if m.opt.disableflags & _NO_CONTACT:
             gating = None  # the model switched contacts off itself: leave them alone
+        flags = disableflags_view(m) if gating is not None else None
+        if flags is None:
+            gating = None
+            flags = np.zeros(1, dtype=np.int32)  # a placeholder the kernels never write
         self.contact_gating = gating is not None
-        self._opt = m.opt
-        self._collide = not m.opt.disableflags & _NO_CONTACT  # collision detection on now
 
-        # Parameters and scratch of the compiled kernels (tiltquad._plant_kernels).
-        planes = gating[0] if gating is not None else []
-        w = np.zeros(kern.SIZE + 4 * len(planes))
-        w[kern.H] = h
-        w[kern.GDAMP : kern.GDAMP + 12] = np.ravel(_columns(unc.rot_damping))
-        w[kern.DDAMP : kern.DDAMP + 12] = np.ravel(_columns(unc.trans_damping))
-        w[kern.INERTIA : kern.INERTIA + 15] = np.ravel(
-            [(i0, *col) for i0, col in zip(self._core_inertia0.tolist(), _columns(var))]
+        params = np.zeros(1, dtype=kern.MUJOCO_PARAMS)
+        p = params[0]
+        p["h"] = h
+        p["gdamp"] = _columns(unc.rot_damping)
+        p["ddamp"] = _columns(unc.trans_damping)
+        p["inertia"] = np.column_stack([self._core_inertia0, _columns(var)])
+        p["vary"] = int(self._vary_inertia)
+        p["strict"] = int(self.strict)
+        p["badq"] = [int(k) for k in _DIVERGENCE]
+        p["gate"] = int(gating is not None)
+        p["clearance"] = gating[1] if gating is not None else 0.0
+        rotors = np.zeros(n, dtype=kern.ROTOR)
+        rotors["thrust_max"] = self._thrust_max
+        rotors["thrust_ctrl"] = geo.thrust_actuator_id
+        rotors["servo_ctrl"] = geo.servo_actuator_id
+        rotors["push_ctrl"] = geo.push_actuator_id
+        planes = np.array(gating[0] if gating is not None else np.zeros((0, 4)),
+                          dtype=float).reshape(-1, 4)
+        self._params, self._rotors = params, rotors
+        self._steps = params["steps"]  # a view: the control steps since reset
+        # Physics steps through the bindings (while contacts are on, or always when the
+        # compiled call is not available): a Callback the kernels call.
+        self._binding = Callback(self._binding_step)
+        self._floor_callback = Callback(lambda k: int(self.touching_floor()))
+        address = mj_step_address()
+        self.kernel = kern.MujocoKernel(
+            params=params, rotors=rotors, planes=planes, qpos=d.qpos, act=d.act, ctrl=d.ctrl,
+            free_qpos=d.qpos[qadr:qadr + 7], free_qvel=d.qvel[vadr:vadr + 6],
+            xfrc=d.xfrc_applied[core], inertia=m.body_inertia[core],
+            warnings=d.warning.number,
+            servo_adr=np.asarray(geo.servo_qposadr, dtype=np.int64),
+            push_adr=np.asarray(geo.push_qposadr, dtype=np.int64),
+            thrust_adr=self._thrust_actadr, kf=float(self._kf), n_sub=int(n_sub),
+            mj_step=int(address or 0), model=int(m._address), data=int(d._address),
+            flags=flags, contact_bit=_NO_CONTACT, binding_step=self._binding.address,
+            floor_check=self._floor_callback.address, state=np.zeros(15),
+            speed=np.zeros(n),
         )
-        w[kern.VARY] = float(self._vary_inertia)
-        w[kern.STRICT] = float(self.strict)
-        w[kern.BADQPOS : kern.BADQPOS + 3] = [int(k) for k in _DIVERGENCE]
-        w[kern.NPLANE] = len(planes) if gating is not None else -1
-        w[kern.CLEARANCE] = gating[1] if gating is not None else 0.0
-        for k, plane in enumerate(planes):
-            w[kern.PLANES + 4 * k : kern.PLANES + 4 * k + 4] = plane
-        self._work = w
-        self._out = np.empty(15)
-
+        self._step_actuators = BoundKernel(kern.step_actuators)
+        self._step_wrench = BoundKernel(kern.step_wrench)
         self._x0 = x0
         self._quat0 = frames.euler_to_quat(eta)
+        self._compiled_ok: bool | None = None
         self.reset()
 
     # ----------------------------------------------------------------------------------------
@@ -544,32 +440,33 @@ class MujocoPlant:
         """Back to the initial state at t = 0: pose (xi0, eta0), zero velocities, gimbals at
         zero tilt (commanded 0), rotors at hover thrust m g / n with the lag settled (ctrl and
         activation), nominal inertia, no applied forces. Returns the state."""
-        m, d, w = self.model, self.data, self._work
-        self._core_inertia_view[:] = self._core_inertia0
+        m, d, pk = self.model, self.data, self.kernel
+        p = self._params[0]
+        pk.inertia[:] = self._core_inertia0
         mujoco.mj_resetData(m, d)
         q = self._root_qposadr
         d.qpos[q : q + 3] = self._x0
         d.qpos[q + 3 : q + 7] = self._quat0
         d.ctrl[self._thrust_act] = self._hover_thrust
         d.act[self._thrust_actadr] = self._hover_thrust
-        self._rotor_speed = np.full(self._n, math.sqrt(self._hover_thrust / self._kf))
-        w[kern.STEPS] = 0.0
-        w[kern.ACC : kern.ACC + 6] = 0.0
-        w[kern.WRENCH : kern.WRENCH + 6] = 0.0
-        w[kern.GUST : kern.GUST + 3] = 0.0
-        self._rotor[:, 1] = 1.0
-        self._rotor[:, 2:4] = np.nan
-        self.forward()
-        self._steps = 0
-        self._mode = "actuator"
-        self._wrench = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        pk.speed[:] = math.sqrt(self._hover_thrust / self._kf)
+        for name in ("substeps", "steps", "failed"):
+            p[name] = 0
+        for name in ("acc", "vel0", "wrench", "gust"):
+            p[name] = 0.0
+        p["mode"] = kern.ACTUATORS
+        self._rotors["alive"] = 1.0
+        self._rotors["stuck_servo"] = np.nan
+        self._rotors["stuck_push"] = np.nan
+        count = d.warning.number
+        p["diverged"] = sum(int(count[int(k)]) for k in _DIVERGENCE)
+        p["warnings"] = int(count.sum())
         self._failed: PhysicsError | None = None
-        count = self._warning_count
-        w[kern.DIVERGED] = sum(int(count[int(k)]) for k in _DIVERGENCE)
-        w[kern.WARNINGS] = self._count_warnings()
-        self._failed_rotors: tuple[int, ...] = ()
         self._stuck: dict[str, tuple[str, int, float]] = {}
-        self._gust = (0.0, 0.0, 0.0)
+        self.forward()
+        if self._compiled_ok is None:
+            self._compiled_ok = compiled_step_matches(m, d)
+        p["compiled_step"] = int(bool(self._compiled_ok) and not _mujoco_callbacks())
         return self.state
 
     def forward(self) -> None:
@@ -577,15 +474,17 @@ class MujocoPlant:
         collision geom of the vehicle is near a floor plane now (contact gating). Use it
         instead of ``mj_forward(plant.model, plant.data)`` after writing ``data.qpos``: between
         steps ``model.opt`` holds the gating decision of the last physics step."""
-        need = kern.contact_needed(self._qpos_free, self._qvel_free, self._work, False)
-        if need != self._collide:
-            self._set_collide(bool(need))
+        kern.set_contact(self.kernel, kern.mujoco_state(self.kernel))
         mujoco.mj_forward(self.model, self.data)
 
-    def _set_collide(self, on: bool) -> None:
-        flags = self._opt.disableflags
-        self._opt.disableflags = flags & ~_NO_CONTACT if on else flags | _NO_CONTACT
-        self._collide = on
+    def _binding_step(self, k: int) -> None:
+        mujoco.mj_step(self.model, self.data)
+
+    def refresh(self) -> None:
+        """Re-check, before a flight, whether physics steps may go through MuJoCo's C
+        function directly (no ``mjcb_*`` callback installed since the plant was built)."""
+        self._params[0]["compiled_step"] = int(bool(self._compiled_ok)
+                                               and not _mujoco_callbacks())
 
     def render_data(self) -> mujoco.MjData:
         """An ``MjData`` of `render_model` at the plant's current state, for viewers and
@@ -618,15 +517,11 @@ class MujocoPlant:
             ValueError: ``index`` is not a rotor index 0..n-1.
         """
         i = self._rotor_index(index)
-        if i not in self._failed_rotors:
-            self._failed_rotors = tuple(sorted(self._failed_rotors + (i,)))
-        self._rotor[i, 1] = 0.0
+        self._rotors[i]["alive"] = 0.0
         d = self.data
-        d.ctrl[int(self.geometry.thrust_actuator_id[i])] = 0.0
-        d.act[int(self.model.actuator_actadr[self.geometry.thrust_actuator_id[i]])] = 0.0
-        speed = np.array(self._rotor_speed, dtype=float)
-        speed[i] = 0.0
-        self._rotor_speed = speed
+        d.ctrl[int(self._thrust_act[i])] = 0.0
+        d.act[int(self._thrust_actadr[i])] = 0.0
+        self.kernel.speed[i] = 0.0
 
     def stick_joint(self, name: str) -> float:
         """Hinge ``name`` (``"servo{i}"`` or ``"push{i}"``, 1-based) holds the angle it has now:
@@ -645,12 +540,13 @@ class MujocoPlant:
         if not 0 <= i < self._n:
             raise ValueError(f"no hinge {name!r}: the hinges are servo1..{self._n}, "
                              f"push1..{self._n}")
-        adr = (self._servo_qposadr if kind == "servo" else self._push_qposadr)[i]
+        geo = self.geometry
+        adr = (geo.servo_qposadr if kind == "servo" else geo.push_qposadr)[i]
         angle = float(self.data.qpos[adr])
-        ids = self.geometry.servo_actuator_id if kind == "servo" else self.geometry.push_actuator_id
+        ids = geo.servo_actuator_id if kind == "servo" else geo.push_actuator_id
         self.data.ctrl[int(ids[i])] = angle
         self._stuck[name] = (kind, i, angle)
-        self._rotor[i, 2 if kind == "servo" else 3] = angle
+        self._rotors[i]["stuck_servo" if kind == "servo" else "stuck_push"] = angle
         return angle
 
     def set_external_force(self, force: np.ndarray | tuple[float, float, float]) -> None:
@@ -667,13 +563,12 @@ class MujocoPlant:
             raise ValueError(f"external force must be 3 numbers (N), got {force!r}") from None
         if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
             raise ValueError(f"external force must be finite, got {force!r}")
-        self._gust = (fx, fy, fz)
-        self._work[kern.GUST : kern.GUST + 3] = self._gust
+        self._params[0]["gust"] = (fx, fy, fz)
 
     @property
     def failed_rotors(self) -> tuple[int, ...]:
         """Failed rotors (0-based), sorted."""
-        return self._failed_rotors
+        return tuple(int(i) for i in np.flatnonzero(self._rotors["alive"] == 0.0))
 
     @property
     def stuck_joints(self) -> dict[str, float]:
@@ -683,7 +578,8 @@ class MujocoPlant:
     @property
     def external_force(self) -> tuple[float, float, float]:
         """The extra world-frame force (gust) applied now, N."""
-        return self._gust
+        fx, fy, fz = self._params[0]["gust"].tolist()
+        return (fx, fy, fz)
 
     def _rotor_index(self, index: int) -> int:
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not (
@@ -706,7 +602,7 @@ class MujocoPlant:
         for name, value in (("xi", xi), ("xi_dot", xi_dot), ("eta", eta), ("omega_b", omega_b)):
             if value is not None and not np.all(np.isfinite(np.asarray(value, dtype=float))):
                 raise ValueError(f"set_state: {name} must be finite, got {value!r}")
-        q, v = self._qpos_free, self._qvel_free
+        q, v = self.kernel.free_qpos, self.kernel.free_qvel
         if xi is not None:
             q[0:3] = xi
         if eta is not None:
@@ -715,22 +611,21 @@ class MujocoPlant:
             v[0:3] = xi_dot
         if omega_b is not None:
             v[3:6] = omega_b
-        self._work[kern.ACC : kern.ACC + 6] = 0.0
+        self._params[0]["acc"] = 0.0
         self.forward()
         return self.state
 
     @property
     def t(self) -> float:
         """Time of the current state, s (k dt after k control steps)."""
-        return self._steps * self.dt
+        return int(self._steps[0]) * self.dt
 
     @property
     def state(self) -> State:
         """The current `State`: xi = qpos[0:3], xi_dot = qvel[0:3] (world), eta = ZYX Euler
         angles of the core's quaternion (as `frames.quat_to_euler`), omega_b = qvel[3:6]
         (body), eta_dot = R1(eta)^-1 omega_b (eq. 2)."""
-        values = kern.state_values(self._qpos_free, self._qvel_free, np.empty(15))
-        return _make_state(self._steps * self.dt, values)
+        return state_from_vector(self.t, self.kernel.state.copy())
 
     def step(self, command: ActuatorCommand | Wrench) -> State:
         """Apply ``command`` over one control period (n_substeps physics steps); returns the
@@ -750,93 +645,36 @@ class MujocoPlant:
         """
         if self._failed is not None:
             raise PhysicsError(self._failed.t, f"{self._failed.cause}; call reset() first")
+        pk = self.kernel
         if isinstance(command, ActuatorCommand):
-            self._set_actuators(command)
+            servo, push, speed = (np.ascontiguousarray(v, dtype=float) for v in
+                                  (command.servo, command.push, command.rotor_speed))
+            code, status, _ = self._step_actuators(pk, servo, push, speed)
+            if code:
+                self._refuse(command, servo, push, speed)
         elif isinstance(command, Wrench):
-            self._set_wrench(command)
+            values = self._wrench_values(command)
+            code, status, _ = self._step_wrench(pk, values)
         else:
             raise TypeError(
                 f"command must be an ActuatorCommand or a Wrench, got {type(command).__name__}"
             )
-        return self._finish_step(0)
+        if status != kern.OK:
+            raise self.physics_failure(status)
+        return self.state
 
-    def _finish_step(self, first: int) -> State:
-        """Physics steps ``first`` ... n_substeps - 1 of the control period (the commands are
-        written), then the new state. `tiltquad._flight` resumes a step here."""
-        m, d, w, out = self.model, self.data, self._work, self._out
-        qpos, qvel, xfrc = self._qpos_free, self._qvel_free, self._xfrc
-        inertia, count = self._core_inertia_view, self._warning_count
-        before, after, mj_step = kern.before_step, kern.after_step, mujoco.mj_step
-        for _ in range(first, self.n_substeps):
-            if before(qpos, qvel, xfrc, inertia, w) != self._collide:
-                self._set_collide(not self._collide)
-            mj_step(m, d)
-            status = after(qpos, qvel, count, w, out)
-            if status:
-                self._fail_step(status)
-        self._steps += 1
-        return _make_state(self._steps * self.dt, out.copy())
+    def physics_failure(self, status: int) -> PhysicsError:
+        """The `PhysicsError` for a failed physics step (an `advance` status: DIVERGED,
+        NEW_WARNING or BINDING_FAILED), remembered so that `step` refuses to go on until
+        `reset`. The exception the bindings raised, if any, is its cause."""
+        cause = self._binding.error
+        self._binding.error = None
+        t = int(self._params[0]["substeps"]) * self.timestep
+        error = self._failure(t, strict=status == kern.NEW_WARNING, cause=cause)
+        self._failed = error
+        return error
 
-    def _fail_step(self, status: int) -> None:
-        """Raise `PhysicsError` for an `after_step` status (kern.DIVERGED_STATUS or
-        kern.NEW_WARNING) of the physics step just taken."""
-        # MuJoCo resets the data (time 0) on a bad qpos/qvel/qacc; with autoreset disabled
-        # the state goes non-finite instead.
-        self._fail(self._work[kern.STEPS] * self.timestep, strict=status == kern.NEW_WARNING)
-
-    def _state_from(self, values: np.ndarray) -> State:
-        """The `State` at the current time from 15 state values (a copy)."""
-        return _make_state(self._steps * self.dt, values.copy())
-
-    def _compiled_args(self, mj_step: int | None) -> tuple:
-        """The plant's part of `tiltquad._flight.fly_chunk`'s arguments: the MuJoCo views
-        it reads and writes, the ``work`` vector, ``mj_step``'s address and the addresses of
-        ``model`` and ``data``."""
-        d = self.data
-        index = np.int64
-        return (d.qpos, d.act, self._root_qposadr + 3,
-                np.asarray(self.geometry.servo_qposadr, dtype=index),
-                np.asarray(self.geometry.push_qposadr, dtype=index),
-                np.asarray(self.model.actuator_actadr[self.geometry.thrust_actuator_id],
-                           dtype=index),
-                self._ctrl, self._rotor, float(self._kf), mj_step, self.model._address,
-                d._address, int(self.n_substeps), self._qpos_free, self._qvel_free, self._xfrc,
-                self._core_inertia_view, self._work, self._warning_count)
-
-    # ----------------------------------------------------------------------------------------
-    # The applied forces (damping, ideal wrench) and the inertia
-
-    def update_applied_forces(self) -> list[float]:
-        """Write ``xfrc_applied`` of the core body and, if the inertia varies, its
-        ``body_inertia`` for the coming physics step [t, t + h]; `step` does this before every
-        physics step (`tiltquad._plant_kernels.before_step`). Returns the free joint's current
-        qvel (6 values) it started from.
-
-        Everything is evaluated at the mid-step time t + h/2 with the state predicted there
-        (module docstring): omega_m = omega_b + (h/2) a_omega, v_m = xi_dot + (h/2) a_v (a: the
-        accelerations of the previous physics step, 0 after `reset`), and the body-to-world
-        rotation R_m of the quaternion turned by omega_b h/2 + a_omega h^2/8 (body frame).
-        Then, with the ideal wrench (u, tau_b) (zero in actuator mode):
-
-            xfrc_applied[core] = [R_m u + F_f(v_m, d(t + h/2)) + F_gust,
-                                  R_m (tau_b + tau_f^b(omega_m, g(t + h/2)))]
-            body_inertia[core] = I_core(0) + variation(t + h/2)
-        """
-        kern.before_step(self._qpos_free, self._qvel_free, self._xfrc, self._core_inertia_view,
-                         self._work)
-        return self._work[kern.VEL0 : kern.VEL0 + 6].tolist()
-
-    def core_inertia(self, t: float) -> np.ndarray:
-        """The core body's principal inertia the plant writes for mid-step time t, (3,),
-        kg m^2: I_core(0) + variation(t), i.e. I_v(t) - (I_v(0) - I_core(0))."""
-        if not self._vary_inertia:
-            return self._core_inertia0.copy()
-        return self._core_inertia0 + self.uncertainty.inertia_variation(t)
-
-    # ----------------------------------------------------------------------------------------
-    # Commands
-
-    def _set_wrench(self, command: Wrench) -> None:
+    def _wrench_values(self, command: Wrench) -> np.ndarray:
         isfinite = math.isfinite
         values = []
         for name in ("force", "torque"):
@@ -848,40 +686,12 @@ class MujocoPlant:
             except (TypeError, ValueError) as err:
                 raise ValueError(f"Wrench.{name} must be 3 finite numbers, got {raw!r}") from err
             values += (x, y, z)
-        if self._mode != "wrench":
-            d = self.data
-            d.ctrl[self._thrust_act] = 0.0
-            d.act[self._thrust_actadr] = 0.0
-            d.ctrl[self._servo_act] = 0.0
-            d.ctrl[self._push_act] = 0.0
-            self._rotor_speed = np.zeros(self._n)
-            self._mode = "wrench"
-        self._wrench = tuple(values)
-        self._work[kern.WRENCH : kern.WRENCH + 6] = values
-
-    def _set_actuators(self, command: ActuatorCommand) -> None:
-        servo, push, speed = command.servo, command.push, command.rotor_speed
-        if not (type(servo) is np.ndarray and type(push) is np.ndarray
-                and type(speed) is np.ndarray):  # fields replaced past ActuatorCommand's checks
-            servo, push, speed = (np.asarray(v, dtype=float) for v in (servo, push, speed))
-        # The last line before data.ctrl: nothing is written unless every value is finite
-        # (ActuatorCommand checks this when built; this also guards fields replaced since).
-        status = kern.set_controls(self._ctrl, servo, push, speed, self._rotor, self._kf)
-        if status:
-            self._refuse(command, servo, push, speed)
-        if self._failed_rotors:
-            speed = np.array(speed, dtype=float)
-            speed[list(self._failed_rotors)] = 0.0
-        self._rotor_speed = speed
-        if self._mode != "actuator":
-            self._wrench = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            self._work[kern.WRENCH : kern.WRENCH + 6] = 0.0
-            self._mode = "actuator"
+        return np.array(values)
 
     def _refuse(self, command: ActuatorCommand, servo: np.ndarray, push: np.ndarray,
                 speed: np.ndarray) -> None:
-        """Raise for a command that set_controls refused: a length that is not the number of
-        rotors (ValueError) or a non-finite value (NonFiniteCommandError)."""
+        """Raise for a command the kernel refused: a length that is not the number of rotors
+        (ValueError) or a non-finite value (NonFiniteCommandError)."""
         n = self._n
         for name, values in (("servo", servo), ("push", push), ("rotor_speed", speed)):
             if len(values) != n:
@@ -889,16 +699,32 @@ class MujocoPlant:
                     f"ActuatorCommand.{name} has {len(getattr(command, name))} values, the "
                     f"model has {n} rotors"
                 )
-        self._reject(speed, servo, push)
-
-    @staticmethod
-    def _reject(speed: np.ndarray, servo: np.ndarray, push: np.ndarray) -> None:
         for name, values in (("rotor_speed", speed), ("servo", servo), ("push", push)):
-            values = np.asarray(values, dtype=float).tolist()
-            if not all(map(math.isfinite, values)):
+            listed = np.asarray(values, dtype=float).tolist()
+            if not all(map(math.isfinite, listed)):
                 raise NonFiniteCommandError(
-                    f"non-finite {name} command {values} refused: nothing was written to "
+                    f"non-finite {name} command {listed} refused: nothing was written to "
                     "data.ctrl")
+        raise NonFiniteCommandError(f"negative rotor_speed command {speed.tolist()} refused: "
+                                    "nothing was written to data.ctrl")
+
+    # ----------------------------------------------------------------------------------------
+    # The applied forces (damping, ideal wrench) and the inertia
+
+    def update_applied_forces(self) -> list[float]:
+        """Write ``xfrc_applied`` of the core body and, if the inertia varies, its
+        ``body_inertia`` for the coming physics step [t, t + h]; `step` does this before every
+        physics step (`tiltquad.plants.kernels.before_substep`, which gives the formulas).
+        Returns the free joint's current qvel (6 values) it started from."""
+        kern.update_forces(self.kernel)
+        return self._params[0]["vel0"].tolist()
+
+    def core_inertia(self, t: float) -> np.ndarray:
+        """The core body's principal inertia the plant writes for mid-step time t, (3,),
+        kg m^2: I_core(0) + variation(t), i.e. I_v(t) - (I_v(0) - I_core(0))."""
+        if not self._vary_inertia:
+            return self._core_inertia0.copy()
+        return self._core_inertia0 + self.uncertainty.inertia_variation(t)
 
     def hover_command(self) -> ActuatorCommand:
         """Untilted gimbals and every rotor at the hover speed sqrt(m g / (n k_f))."""
@@ -909,40 +735,40 @@ class MujocoPlant:
     def mode(self) -> str:
         """``"actuator"`` or ``"wrench"``: the kind of the last command (``"actuator"`` after
         `reset`, with the rotors at hover thrust)."""
-        return self._mode
+        return "wrench" if int(self._params[0]["mode"]) == kern.WRENCH else "actuator"
 
     # ----------------------------------------------------------------------------------------
-    # What a logger needs (each a new array, read from cached views)
+    # What a logger needs (each a new array)
 
     @property
     def quat(self) -> np.ndarray:
         """Orientation of the core body, MuJoCo quaternion (w, x, y, z), body to world, (4,)."""
-        return self._quat_view.copy()
+        return self.kernel.free_qpos[3:7].copy()
 
     @property
     def servo(self) -> np.ndarray:
         """Measured servo hinge angles, (n,), rad."""
-        return _read(self._servo_view, self.data.qpos, self._servo_qposadr)
+        return self.data.qpos[self.kernel.servo_adr]
 
     @property
     def push(self) -> np.ndarray:
         """Measured push hinge angles, (n,), rad."""
-        return _read(self._push_view, self.data.qpos, self._push_qposadr)
+        return self.data.qpos[self.kernel.push_adr]
 
     @property
     def thrust(self) -> np.ndarray:
         """Actual rotor thrusts (the lagged actuator activations), (n,), N."""
-        return _read(self._thrust_view, self.data.act, self._thrust_actadr)
+        return self.data.act[self._thrust_actadr]
 
     @property
     def thrust_command(self) -> np.ndarray:
         """Commanded rotor thrusts (the thrust actuators' ctrl), (n,), N."""
-        return _read(self._thrust_ctrl_view, self.data.ctrl, self._thrust_act)
+        return self.data.ctrl[self._thrust_act]
 
     @property
     def rotor_speed(self) -> np.ndarray:
         """Commanded rotor speeds, (n,), rad/s (zero in ideal-wrench mode)."""
-        return np.array(self._rotor_speed, dtype=float)
+        return self.kernel.speed.copy()
 
     def achieved_wrench(self) -> np.ndarray:
         """The body wrench [u; tau_b] (6,) acting on the vehicle from its actuation at the
@@ -953,8 +779,8 @@ class MujocoPlant:
         ``qfrc_actuator`` of the free joint in the body frame). Ideal-wrench mode: the
         commanded wrench itself. Damping is not included.
         """
-        if self._mode == "wrench":
-            return np.array(self._wrench)
+        if self.mode == "wrench":
+            return self._params[0]["wrench"].copy()
         f = thrust_vectors_from_angles(self.geometry, self.servo, self.push, self.thrust)
         return self._wrench_map @ f.ravel()
 
@@ -963,7 +789,7 @@ class MujocoPlant:
         The contacts are those MuJoCo found at its last collision pass (the last RK4 stage);
         none while the contact gating had collision detection off (the vehicle provably far
         from the floor)."""
-        if not self._collide or self._floor < 0:
+        if self._floor < 0 or (self.contact_gating and not self._params[0]["collide"]):
             return False
         d = self.data
         ncon = d.ncon
@@ -978,15 +804,13 @@ class MujocoPlant:
         """MuJoCo's warning counts since `reset`, by name without the ``mjWARN_`` prefix
         (e.g. ``{"CONTACTFULL": 3}``); only warnings that occurred."""
         out = {}
-        for i, number in enumerate(self._warning_count.tolist()):
+        for i, number in enumerate(self.data.warning.number.tolist()):
             if number:
                 out[mujoco.mjtWarning(i).name.removeprefix("mjWARN_")] = int(number)
         return out
 
-    def _count_warnings(self) -> int:
-        return int(self._warning_count.sum())
-
-    def _fail(self, t: float, strict: bool = False) -> None:
+    def _failure(self, t: float, strict: bool = False,
+                 cause: BaseException | None = None) -> PhysicsError:
         m, d = self.model, self.data
         causes = []
         kinds = [mujoco.mjtWarning(i) for i in range(len(d.warning))] if strict else _DIVERGENCE
@@ -1005,9 +829,13 @@ class MujocoPlant:
                     if joint >= 0:
                         what += f" ({m.joint(joint).name})"
                 causes.append(what)
+        if cause is not None:
+            causes.append(f"mujoco.mj_step raised {type(cause).__name__}: {cause}")
         if not causes:
             causes.append("non-finite state")
-        if not strict:
+        if not strict and cause is None:
             causes.append("MuJoCo reset the data")
-        self._failed = PhysicsError(t, "; ".join(causes))
-        raise self._failed
+        error = PhysicsError(t, "; ".join(causes))
+        if cause is not None:
+            error.__cause__ = cause
+        return error
