@@ -424,62 +424,12 @@ def cosine_sample(t, params, out):
         out[2, i] = -a * w * w * c
 
 
-@njit(cache=True)
-def alloc_pinv(w, fast_matrix, rotors, nf, hold_servo, hold_push, hold, tmin, inv_kf,
-               step_check, accept_angle, accept_thrust, prev_thrust, big, cmd):
-    """Layer 1 of `tiltquad.allocation.Allocator.allocate`: the pseudo-inverse answer,
-    accepted inside the exact limits.
+def __getattr__(name: str):
+    """``alloc_pinv``: the allocator's fast-path kernel on separate arrays, now
+    `tiltquad.allocation.pinv.alloc_pinv_arrays` (imported on first use: the allocation
+    package imports MuJoCo, which the modules using the other kernels must not)."""
+    if name == "alloc_pinv":
+        from .allocation.pinv import alloc_pinv_arrays
 
-    big (rows of fast_matrix,) <- fast_matrix @ w = [f (nf); A f (6); A f - w (6); tilt
-    slacks / T_max]; cmd (4 n) <- [thrust; speed; servo; push], the angles held from
-    hold_servo, hold_push where not set. rotors (k, 6): per healthy rotor (3 i, T_max, servo
-    lo, hi, push lo, hi). Returns (code, value): 0 accepted (value: the margin); 1 a limit is
-    broken (value: the violation / T_max, for the QPs); 2 a rotor with an angle to hold
-    (thrust off the arm below ``hold``: the general path); 3 accepted by the limits but far
-    from the previous answer (step_check: the QPs decide)."""
-    rows, cols = fast_matrix.shape
-    for r in range(rows):
-        acc = 0.0
-        for c in range(cols):
-            acc += fast_matrix[r, c] * w[c]
-        big[r] = acc
-    margin = math.inf
-    for r in range(nf + 12, rows):
-        if big[r] < margin:
-            margin = big[r]
-    if margin < 0.0:
-        return 1, -margin
-    n = hold_servo.shape[0]
-    for i in range(n):
-        cmd[i] = 0.0
-        cmd[n + i] = 0.0
-        cmd[2 * n + i] = hold_servo[i]
-        cmd[3 * n + i] = hold_push[i]
-    far = False
-    for q in range(rotors.shape[0]):
-        j = int(rotors[q, 0])
-        tmax, slo, shi, plo, phi = (rotors[q, 1], rotors[q, 2], rotors[q, 3], rotors[q, 4],
-                                    rotors[q, 5])
-        x, y, z = big[j], big[j + 1], big[j + 2]
-        yz = math.hypot(y, z)
-        t = math.hypot(x, yz)
-        if t > tmax or z < tmin:
-            return 1, max(t - tmax, tmin - z) / tmax
-        if yz <= hold:
-            return 2, 0.0
-        a = math.atan2(-y, z)
-        b = math.atan2(x, yz)
-        i = j // 3
-        if step_check and (abs(a - cmd[2 * n + i]) > accept_angle
-                           or abs(b - cmd[3 * n + i]) > accept_angle
-                           or abs(t - prev_thrust[i]) > accept_thrust):
-            far = True
-        # Round-off guard only: the limits were checked above.
-        cmd[2 * n + i] = slo if a < slo else shi if a > shi else a
-        cmd[3 * n + i] = plo if b < plo else phi if b > phi else b
-        cmd[i] = t
-        cmd[n + i] = math.sqrt(t * inv_kf)
-        slack = (tmax - t if tmax - t < z - tmin else z - tmin) / tmax
-        if slack < margin:
-            margin = slack
-    return (3 if far else 0), margin
+        return alloc_pinv_arrays
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,50 @@
+"""Control allocation: body wrench -> tilt angles and rotor speeds, with feasibility checks.
+
+The body wrench is linear in the rotors' arm-frame thrust vectors f = [f_1; ...; f_n]
+(``tiltquad.model.wrench_map``): w = [u; tau_b] = A f, A in R^{6 x 3n}. `Allocator.allocate`
+finds commands (tilt angles, rotor speeds) whose thrust vectors are inside every rotor's limits
+and reproduce w if they can, says whether they do (``feasible``) and by how much (``margin``),
+and what they give when they cannot. The math, the layers and their measured costs are in
+docs/allocation.md; each module's docstring gives the part it implements:
+
+* `tiltquad.allocation.allocator`: the `Allocator` facade, running the layers in order;
+* `tiltquad.allocation.settings`: its arguments, checked, and the rotors' feasible sets;
+* `tiltquad.allocation.pinv`: layer 1, the pseudo-inverse, compiled (`FastPath`);
+* `tiltquad.allocation.qp`: layer 2, the QPs (DAQP);
+* `tiltquad.allocation.continuity`, `tiltquad.allocation.lift`: the continuity term and the
+  lift floor of the QPs;
+* `tiltquad.allocation.rates`: layer 3, the rate limits;
+* `tiltquad.allocation.problem`: the precomputation for one set of healthy rotors;
+* `tiltquad.allocation.polytope`: the thrust-ball polytope and support functions;
+* `tiltquad.allocation.answer`: the `Allocation` and how thrust vectors become commands;
+* `tiltquad.allocation.trajectory`: whole trajectories and the paper reference's wrenches.
+
+The allocation is not in the paper; only `paper_reference_wrenches` implements a paper
+equation (eq. 3, inverted, with R1 of eq. 2).
+"""
+
+from .allocator import DEFAULT_TILT_MARGIN, Allocator
+from .answer import WRENCH_COMPONENTS, Allocation, to_json
+from .answer import pinv_answer as _pinv_answer  # noqa: F401  (tiltquad._flight reads it)
+from .pinv import FastPath
+from .polytope import ball_polytope
+from .trajectory import (
+    TrajectoryReport,
+    check_trajectory,
+    format_report,
+    paper_reference_wrenches,
+)
+
+__all__ = [
+    "DEFAULT_TILT_MARGIN",
+    "WRENCH_COMPONENTS",
+    "Allocation",
+    "Allocator",
+    "FastPath",
+    "TrajectoryReport",
+    "ball_polytope",
+    "check_trajectory",
+    "format_report",
+    "paper_reference_wrenches",
+    "to_json",
+]

@@ -1,0 +1,360 @@
+"""Layer 2 of the allocator: small QPs solved by DAQP (`Qp`, one warm-started workspace each),
+on the healthy rotors' 3 n_h thrust-vector components (docs/allocation.md, "Layers").
+
+Constraints of every QP: z >= T_min as a bound, each rotor's tilt half-spaces and its thrust
+polytope (`tiltquad.allocation.polytope`). Objectives, u = A_u f the force and tau = A_tau f
+the torque rows of A_h f:
+
+    a. exact:        min 1/2 ||f||^2                                 s.t.  A_h f = w
+    b. torque first: min 1/2 ||A_u f - u||^2 + eps/2 ||f||^2         s.t.  A_tau f = tau
+    c. weighted:     min 1/2 ||A_tau f - tau||^2 + 1/(2 W) (||A_u f - u||^2 + eps ||f||^2)
+
+(eps = 1e-6, W = 1e4; the equalities in an orthonormal basis of the rows' range, so that a lost
+rank leaves no dependent rows). The answer is (a)'s if (a) is feasible, else (b)'s if the
+torque is attainable, else (c)'s; with the continuity term (`tiltquad.allocation.continuity`)
+each objective adds 1/2 (f - f_prev)^T M (f - f_prev) with weights 1, 1, 1/W.
+
+Which QP is tried first changes no answer, only the time: (a) first, unless the pseudo-inverse
+broke a limit by more than 0.1 T_max, when (b) goes first and (a) follows only if (b)'s force
+error is below 1e-2 N; (b) is skipped when the torque lies beyond the support function of the
+attainable torques in 64 directions; with the continuity term (a) is skipped when the demand
+lies beyond the support of the attainable wrenches in the normal direction of the last
+saturated answer (`separated`, from that answer's KKT conditions, `remember_normal`).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import daqp
+import numpy as np
+
+from .polytope import support_of_points
+
+if TYPE_CHECKING:
+    from .answer import Allocation
+    from .continuity import Continuity
+    from .problem import Problem
+    from .settings import Settings
+
+INF = 1e30  # DAQP's infinity
+EPS_REG = 1e-6  # regularisation of QPs (b) and (c), relative to the unit weight of ||A_u f - u||^2
+TORQUE_WEIGHT = 1e4  # W of QP (c)
+# Speed only: above this pseudo-inverse violation (of T_max) try QP (b) first.
+ORDER_VIOLATION = 0.10
+# With (b) first, (a) is tried when (b)'s force error is below this (N): (b)'s regularisation
+# alone leaves at most ~3e-4 N on a feasible demand.
+NEAR_FEASIBLE = 1e-2
+TORQUE_DIRECTIONS = 64  # directions of the torque support check (speed only)
+DAQP_SETTINGS = {"primal_tol": 1e-10, "iter_limit": 2000}  # DAQP's, for every workspace
+
+#: A QP answer: the minimiser x (a list, 3 n_h), the multipliers (bounds, equalities, rows),
+#: the workspace that solved it and the optimal cost.
+Answer = tuple[list[float], np.ndarray, "Qp", float]
+#: Per constraint (bounds, equalities, rows): (rotor, is a tilt face, label), or None.
+Label = tuple[int, bool, str] | None
+
+
+class Qp:
+    """A DAQP workspace: min 1/2 x^T H x + q^T x s.t. lo <= x <= hi, E x = e, G x <= g.
+
+    Set up once; each solve updates q and/or e and warm-starts from the last active set.
+
+    Args:
+        h: H, shape (N, N); e: E, shape (n_eq, N), or None; g, g_upper: G (rows, N) and g.
+        bound_lo, bound_hi: the bounds, shape (N,); settings: DAQP's settings.
+        bound_names, g_names: the labels of the bounds and of G's rows (`Label`).
+    """
+
+    def __init__(
+        self,
+        h: np.ndarray,
+        e: np.ndarray | None,
+        g: np.ndarray,
+        g_upper: np.ndarray,
+        bound_lo: np.ndarray,
+        bound_hi: np.ndarray,
+        settings: dict[str, float],
+        bound_names: list[Label],
+        g_names: list[Label],
+    ) -> None:
+        n_eq = 0 if e is None else e.shape[0]
+        self.n_bounds = len(bound_lo)
+        self.n_eq = n_eq
+        self.eq = slice(self.n_bounds, self.n_bounds + n_eq)
+        rows = g if e is None else np.vstack([e, g])
+        self.rows = np.ascontiguousarray(rows, dtype=float)  # E and G (layer 3 edits G rows)
+        self.g_start = self.n_bounds + n_eq  # index of the first G row among all constraints
+        self.upper = np.concatenate([bound_hi, np.zeros(n_eq), g_upper])
+        self.lower = np.concatenate([bound_lo, np.zeros(n_eq), np.full(len(g_upper), -INF)])
+        # Per constraint (bounds, equalities, rows): (rotor, is a tilt face, label) or None.
+        self.names: list[Label] = bound_names + [None] * n_eq + g_names
+        sense = np.zeros(len(self.upper), dtype=np.int32)
+        sense[self.eq] = 5  # equality
+        self.h_version = 0  # the continuity metric its H holds (layer 2's prox workspaces)
+        # Layer 3's workspaces: where its per-call rows go (`tiltquad.allocation.rates`).
+        self.rate_index: tuple[np.ndarray, np.ndarray, np.ndarray, list[Label]] | None = None
+        self.model = daqp.Model()
+        self.model.settings = settings
+        exitflag, _ = self.model.setup(
+            np.ascontiguousarray(h), np.zeros(h.shape[0]), np.ascontiguousarray(rows),
+            self.upper.copy(), self.lower.copy(), sense,
+        )
+        if exitflag < 0:
+            raise RuntimeError(f"DAQP setup failed with exit flag {exitflag}")
+
+    def solve(
+        self, q: np.ndarray | None, e: np.ndarray | None, h: np.ndarray | None = None
+    ) -> Answer | None:
+        """Update q and/or e (and H if given), solve. Returns the `Answer`; None if DAQP
+        finds no solution (infeasible or failed)."""
+        if e is not None:
+            self.upper[self.eq] = e
+            self.lower[self.eq] = e
+            if h is not None:
+                self.model.update(H=h, f=q, bupper=self.upper, blower=self.lower)
+            elif q is not None:
+                self.model.update(f=q, bupper=self.upper, blower=self.lower)
+            else:
+                self.model.update(bupper=self.upper, blower=self.lower)
+        elif h is not None:
+            self.model.update(H=h, f=q)
+        elif q is not None:
+            self.model.update(f=q)
+        return self._run()
+
+    def solve_all(self, q: np.ndarray, e: np.ndarray | None, h: np.ndarray) -> Answer | None:
+        """Like ``solve``, after ``rows``, ``upper`` and ``lower`` were edited in place:
+        every datum updated at once."""
+        if e is not None:
+            self.upper[self.eq] = e
+            self.lower[self.eq] = e
+        self.model.update(H=h, f=q, A=self.rows, bupper=self.upper, blower=self.lower)
+        return self._run()
+
+    def _run(self) -> Answer | None:
+        x, fval, exitflag, info = self.model.solve()
+        if exitflag != 1:
+            return None
+        xl = x.tolist()
+        if not math.isfinite(sum(xl)):
+            return None
+        return xl, info["lam"], self, fval
+
+
+def active_rows(answer: Answer) -> list[Label]:
+    """The labels of the constraints with nonzero multipliers."""
+    names = answer[2].names
+    return [names[k] for k in np.flatnonzero(answer[1]).tolist()]
+
+
+def layer2_plain(
+    s: Settings, wq: np.ndarray, wl: list[float], w: np.ndarray, peak: float, problem: Problem,
+    violation: float,
+) -> tuple[Answer | None, str]:
+    """`layer2` without the continuity term (no previous answer): the hot path.
+
+    Args:
+        s: the allocator's settings; wq: the demand the QPs see (w scaled below the cap),
+            shape (6,); wl: w as a list; w: the demand; peak: max |w_k|.
+        problem: the healthy rotors' precomputation.
+        violation: a lower bound of the pseudo-inverse's largest violation / T_max.
+
+    Returns:
+        The answer (None if every QP failed) and its step.
+    """
+    exact_first = violation < ORDER_VIOLATION
+    answer, step = None, "exact"
+    if exact_first:
+        answer = solve_exact(s, wq, problem)
+    if answer is None:
+        step = "weighted"
+        reach = (problem.torque_dirs @ wq).tolist()
+        if max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak:
+            qb = problem.torque_map @ wq
+            nx = 3 * problem.nh
+            answer = problem.qp_torque.solve(qb[:nx], qb[nx:])
+            step = "torque_first"
+        if answer is None:
+            answer = problem.qp_weighted.solve(problem.weighted_map @ wq, None)
+            step = "weighted"
+        elif not exact_first:
+            # ||A_u x - u||^2 = 2 fval + ||u||^2 - eps ||x||^2 (fval of QP (b)).
+            xl, fval = answer[0], answer[3]
+            u2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2] if wq is w else float(
+                wq[:3] @ wq[:3])
+            err2 = 2.0 * fval + u2 - EPS_REG * sum(v * v for v in xl)
+            if err2 <= NEAR_FEASIBLE * NEAR_FEASIBLE:
+                exact = solve_exact(s, wq, problem)
+                if exact is not None:
+                    answer, step = exact, "exact"
+    return answer, step
+
+
+def solve_exact(s: Settings, wq: np.ndarray, problem: Problem) -> Answer | None:
+    """QP (a) without the continuity term; None if the demand is infeasible (or, at lost
+    rank, outside the range)."""
+    answer = problem.qp_exact.solve(None, wq if problem.fast else problem.range_basis_t @ wq)
+    if answer is None:
+        return None
+    if not problem.fast and np.abs(problem.a @ np.array(answer[0]) - wq).max() > s.tolerance:
+        return None
+    return answer
+
+
+def layer2(
+    s: Settings,
+    wq: np.ndarray,
+    wl: list[float],
+    w: np.ndarray,
+    peak: float,
+    problem: Problem,
+    violation: float,
+    cont: Continuity | None,
+    qps: tuple[Qp, Qp, Qp] | None = None,
+    start: str = "",
+    separated: bool = False,
+    prepare: Callable[[Qp], None] | None = None,
+) -> tuple[Answer | None, str]:
+    """The QP answer of layer 2 with the continuity term (or, with ``qps`` = the rate
+    workspaces, of layer 3) and its step; arguments as `layer2_plain`.
+
+    Args:
+        cont: the continuity term, or None (layer 3 without it).
+        qps: layer 3's workspaces (exact, torque first, weighted), or None: layer 2's.
+        start: the step to begin with (layer 3: the step layer 2 ended at; the steps before
+            it are known to be infeasible).
+        separated: the demand is known to be out of (a)'s reach.
+        prepare: with ``qps``, called on a workspace before each of its solves (layer 3
+            writes its rows of this call).
+    """
+    nx = 3 * problem.nh
+    if cont is not None:
+        lin = cont.lin
+        q_a = -lin
+    else:
+        lin = q_a = None
+    if qps is None:
+        if cont is None:
+            qp_a, qp_b, qp_c = problem.qp_exact, problem.qp_torque, problem.qp_weighted
+        else:
+            qp_a, qp_b, qp_c = (problem.qp_exact_prox, problem.qp_torque_prox,
+                                problem.qp_weighted_prox)
+    else:
+        qp_a, qp_b, qp_c = qps
+    if cont is None:  # the rate workspaces always take H (one update with A)
+        h_a, h_b, h_c = ((None, None, None) if qps is None
+                         else (problem.h_a, problem.h_b, problem.h_c))
+    else:
+        h_a, h_b, h_c = cont.h_a, cont.h_b, cont.h_c
+    e_a = wq if problem.fast else problem.range_basis_t @ wq
+    if qps is None and cont is None:
+        def run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None,
+                h: np.ndarray | None) -> Answer | None:
+            return qp.solve(q, e, h)
+    elif qps is None:
+        version = cont.version
+
+        def run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None,
+                h: np.ndarray | None) -> Answer | None:
+            # H only when the metric changed since this workspace's last solve.
+            if qp.h_version == version:
+                return qp.solve(q, e, None)
+            qp.h_version = version
+            return qp.solve(q, e, h)
+    else:
+        def run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None,
+                h: np.ndarray | None) -> Answer | None:
+            prepare(qp)
+            return qp.solve_all(q if q is not None else problem.zero_q, e, h)
+
+    def solve_exact() -> Answer | None:
+        answer = run(qp_a, q_a, e_a, h_a)
+        if answer is None:
+            return None
+        if not problem.fast and (np.abs(problem.a @ np.array(answer[0]) - wq).max()
+                                 > s.tolerance):
+            return None
+        return answer
+
+    exact_first = violation < ORDER_VIOLATION and not separated
+    answer, step = None, "exact"
+    if separated and not start:
+        start = "torque_first"
+    if start in ("", "exact") and exact_first:
+        answer = solve_exact()
+    if answer is None:
+        step = "weighted"
+        reach = (problem.torque_dirs @ wq).tolist()
+        if start != "weighted" and (
+            max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak
+        ):
+            qb = problem.torque_map @ wq
+            if cont is None:
+                answer = run(qp_b, qb[:nx], qb[nx:], h_b)
+            elif exact_first or start == "torque_first":
+                answer = run(qp_b, qb[:nx] - lin, qb[nx:], h_b)
+            else:
+                # With the continuity term (b)'s force error is not the least one, so it
+                # cannot rule (a) out: (b) without it decides whether (a) is tried.
+                plain = (problem.qp_torque.solve(qb[:nx], qb[nx:]) if qps is None else
+                         run(qp_b, qb[:nx], qb[nx:], problem.h_b))
+                if plain is not None and force_error2(plain, wl, wq, w) <= (
+                        NEAR_FEASIBLE * NEAR_FEASIBLE):
+                    answer = solve_exact()
+                    if answer is not None:
+                        return answer, "exact"
+                answer = run(qp_b, qb[:nx] - lin, qb[nx:], h_b) if plain is not None else None
+            step = "torque_first"
+        if answer is None:
+            q_c = problem.weighted_map @ wq
+            if cont is not None:
+                q_c = q_c - lin / TORQUE_WEIGHT
+            answer = run(qp_c, q_c, None, h_c)
+            step = "weighted"
+        elif not exact_first and start != "torque_first" and cont is None:
+            if force_error2(answer, wl, wq, w) <= NEAR_FEASIBLE * NEAR_FEASIBLE:
+                exact = solve_exact()
+                if exact is not None:
+                    answer, step = exact, "exact"
+    return answer, step
+
+
+def separated(wq: np.ndarray, peak: float, previous: Allocation, problem: Problem) -> bool:
+    """True if wq is certainly outside the QPs' attainable wrench set: beyond its
+    support h(d) in the direction d normal to that set at the last saturated QP answer
+    (from its KKT conditions, `remember_normal`), which along a saturated trajectory
+    nearly always separates. Saves (a) and the plain (b) of the continuity path in
+    saturation (speed only: a False never changes an answer, a True is a certificate)."""
+    d = problem.separator
+    if d is None or previous.feasible:
+        return False
+    support = support_of_points(problem.wrench_points, problem.wrench_shape, d)
+    return float(wq @ d) > support + 1e-9 * (1.0 + peak)
+
+
+def remember_normal(answer: Answer, step: str, wq: np.ndarray, problem: Problem) -> None:
+    """Store d, a normal of the QPs' attainable wrench set at a saturated answer x, for
+    `separated`: from the KKT conditions, A^T d is in the normal cone of the limits at
+    x, with d = [u - A_u x; -Q_tau lambda_eq] for QP (b) (lambda_eq: the multipliers of
+    Q_tau^T A_tau f = Q_tau^T tau) and d = [(u - A_u x) / W; tau - A_tau x] for (c)."""
+    x = np.array(answer[0])
+    if step == "torque_first":
+        lam = answer[1][answer[2].eq]
+        d = np.concatenate([wq[:3] - problem.a[:3] @ x, -(problem.torque_basis_t.T @ lam)])
+    else:
+        d = wq - problem.a @ x
+        d[:3] *= 1.0 / TORQUE_WEIGHT
+    norm = math.sqrt(float(d @ d))
+    problem.separator = d / norm if norm > 0.0 and math.isfinite(norm) else None
+
+
+def force_error2(answer: Answer, wl: list[float], wq: np.ndarray, w: np.ndarray) -> float:
+    """||A_u x - u||^2 of a QP (b) answer without the continuity term, from its optimal
+    cost: 2 fval + ||u||^2 - eps ||x||^2."""
+    xl, fval = answer[0], answer[3]
+    u2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2] if wq is w else float(wq[:3] @ wq[:3])
+    return 2.0 * fval + u2 - EPS_REG * sum(v * v for v in xl)
