@@ -229,11 +229,12 @@ class Allocator:
         n = self._settings.n_rotors
         for name, value, shape in (("w", w, (6,)), ("big", big, (problem.fast_matrix.shape[0],)),
                                    ("cmd", cmd, (4 * n,))):
-            if not (isinstance(value, np.ndarray) and value.dtype == _FLOAT64
-                    and value.shape == shape):
+            if not isinstance(value, np.ndarray):
                 raise ValueError(f"{name} must be a float64 array of shape {shape}, got "
-                                 f"{getattr(value, 'dtype', type(value).__name__)} "
-                                 f"{getattr(value, 'shape', '')}")
+                                 f"{type(value).__name__} {value!r}")
+            if value.dtype != _FLOAT64 or value.shape != shape:
+                raise ValueError(f"{name} must be a float64 array of shape {shape}, got "
+                                 f"{value.dtype} of shape {value.shape}")
         return pinv_answer(problem, float(margin), w, big, cmd)
 
     # ---------------------------------------------------------------------------------------
