@@ -323,74 +323,6 @@ def combine(c_s, s, c_f, x, out):
         out[i] = c_s[i] * s[i] + c_f[i] * x[i]
 
 
-@njit(cache=True)
-def paper_rhs(t, x, u, tau, mass, g, i0, inertia, gdamp, ddamp, out):
-    """dx/dt of `tiltquad.plants.PaperPlant` (eq. 3 in Newton-Euler form, see there) into
-    out (12,). x (12,) = [xi, xi_dot, eta, eta_dot]; u, tau (3,) body force and torque;
-    g (3,) gravity; i0 (3,) nominal inertia; inertia, gdamp, ddamp (3, 4) per axis
-    (mean, amplitude, omega, phase) of the inertia variation and the damping of Tables 1-2."""
-    vx, vy, vz = x[3], x[4], x[5]
-    phi, theta, psi = x[6], x[7], x[8]
-    dphi, dtheta, dpsi = x[9], x[10], x[11]
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    sp, cp = math.sin(psi), math.cos(psi)
-    iv = np.empty(3)
-    gd = np.empty(3)
-    dd = np.empty(3)
-    for i in range(3):
-        iv[i] = i0[i] + inertia[i, 0] + inertia[i, 1] * math.sin(inertia[i, 2] * t + inertia[i, 3])
-        gd[i] = gdamp[i, 0] + gdamp[i, 1] * math.sin(gdamp[i, 2] * t + gdamp[i, 3])
-        dd[i] = ddamp[i, 0] + ddamp[i, 1] * math.sin(ddamp[i, 2] * t + ddamp[i, 3])
-    ix, iy, iz = iv[0], iv[1], iv[2]
-    p = dphi - st * dpsi
-    q = cf * dtheta + sf * ct * dpsi
-    r = -sf * dtheta + cf * ct * dpsi
-    wp = (tau[0] - gd[0] * abs(p) * p - (iz - iy) * q * r) / ix
-    wq = (tau[1] - gd[1] * abs(q) * q - (ix - iz) * r * p) / iy
-    wr = (tau[2] - gd[2] * abs(r) * r - (iy - ix) * p * q) / iz
-    b0 = wp + ct * dtheta * dpsi
-    b1 = wq + sf * dphi * dtheta - (cf * ct * dphi - sf * st * dtheta) * dpsi
-    b2 = wr + cf * dphi * dtheta + (sf * ct * dphi + cf * st * dtheta) * dpsi
-    tt = st / ct
-    ux, uy, uz = u[0], u[1], u[2]
-    fx = ct * cp * ux + (-cf * sp + sf * st * cp) * uy + (sf * sp + cf * st * cp) * uz
-    fy = ct * sp * ux + (cf * cp + sf * st * sp) * uy + (-sf * cp + cf * st * sp) * uz
-    fz = -st * ux + sf * ct * uy + cf * ct * uz
-    out[0], out[1], out[2] = vx, vy, vz
-    out[3] = (fx - dd[0] * abs(vx) * vx) / mass + g[0]
-    out[4] = (fy - dd[1] * abs(vy) * vy) / mass + g[1]
-    out[5] = (fz - dd[2] * abs(vz) * vz) / mass + g[2]
-    out[6], out[7], out[8] = dphi, dtheta, dpsi
-    out[9] = b0 + sf * tt * b1 + cf * tt * b2
-    out[10] = cf * b1 - sf * b2
-    out[11] = (sf * b1 + cf * b2) / ct
-
-
-@njit(cache=True)
-def paper_rk4(x, t, h, substeps, u, tau, mass, g, i0, inertia, gdamp, ddamp):
-    """``substeps`` classical RK4 steps of `paper_rhs` from time t, step h, in place on x."""
-    k1 = np.empty(12)
-    k2 = np.empty(12)
-    k3 = np.empty(12)
-    k4 = np.empty(12)
-    y = np.empty(12)
-    for _ in range(substeps):
-        paper_rhs(t, x, u, tau, mass, g, i0, inertia, gdamp, ddamp, k1)
-        for i in range(12):
-            y[i] = x[i] + 0.5 * h * k1[i]
-        paper_rhs(t + 0.5 * h, y, u, tau, mass, g, i0, inertia, gdamp, ddamp, k2)
-        for i in range(12):
-            y[i] = x[i] + 0.5 * h * k2[i]
-        paper_rhs(t + 0.5 * h, y, u, tau, mass, g, i0, inertia, gdamp, ddamp, k3)
-        for i in range(12):
-            y[i] = x[i] + h * k3[i]
-        paper_rhs(t + h, y, u, tau, mass, g, i0, inertia, gdamp, ddamp, k4)
-        for i in range(12):
-            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        t += h
-
-
 @njit(cache=True, fastmath=True)
 def sigma_mod_step(w, s, e, gain, c, out_estimate):
     """The ANC adaptive law (49), (50) in place: out_estimate = W^T s (3,), then
@@ -408,28 +340,3 @@ def sigma_mod_step(w, s, e, gain, c, out_estimate):
         w[j, 0] = keep * w[j, 0] + g0 * s[j]
         w[j, 1] = keep * w[j, 1] + g1 * s[j]
         w[j, 2] = keep * w[j, 2] + g2 * s[j]
-
-
-@njit(cache=True)
-def cosine_sample(t, params, out):
-    """x_d = a cos(w t + phase) + offset and its first two derivatives per axis into out
-    (3, 3) rows [x_d, x_d_dot, x_d_ddot]; params (4, 3) = [a, w, phase, offset]
-    (`tiltquad.trajectories.Cosine`)."""
-    for i in range(3):
-        a, w = params[0, i], params[1, i]
-        arg = w * t + params[2, i]
-        c, s = math.cos(arg), math.sin(arg)
-        out[0, i] = a * c + params[3, i]
-        out[1, i] = -a * w * s
-        out[2, i] = -a * w * w * c
-
-
-def __getattr__(name: str):
-    """``alloc_pinv``: the allocator's fast-path kernel on separate arrays, now
-    `tiltquad.allocation.pinv.alloc_pinv_arrays` (imported on first use: the allocation
-    package imports MuJoCo, which the modules using the other kernels must not)."""
-    if name == "alloc_pinv":
-        from .allocation.pinv import alloc_pinv_arrays
-
-        return alloc_pinv_arrays
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

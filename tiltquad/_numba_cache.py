@@ -3,14 +3,15 @@ sources.
 
 Numba keys a cached kernel on the modification time of its own source file only, and a cached
 kernel holds the compiled code of every kernel it calls, and the module-level constants it
-reads: `tiltquad._flight.fly_chunk` calls nearly all of them, across five modules. Change a
+reads: the flight loop `tiltquad.sim.loop.fly` calls nearly all of them, across many modules
+(directly, or through the compile-time dispatch of ``numba.extending.overload``). Change a
 callee's module and the callers' caches would keep running its old code. So at import
 (`refresh`, from ``tiltquad/__init__.py``) the package hashes, for each kernel module, the
 sources of the modules it uses (their kernels, or constants it reads). When that hash differs
 from the one stored beside the caches, it deletes that module's cached kernels, which numba
 then compiles again on first use: a change to `tiltquad._kernels` recompiles the kernels of
-every module that calls it, a change to `tiltquad._flight` only its own (numba sees that one
-itself). The cache folders are the ones numba itself picks for each source file
+every module that calls it, a change to `tiltquad.sim.loop` only its own (numba sees that
+one itself). The cache folders are the ones numba itself picks for each source file
 (``NUMBA_CACHE_DIR``, else the ``__pycache__`` beside it, else a per-user folder).
 
 An installed (non-editable) package never changes its sources, so this only ever acts in a
@@ -25,14 +26,24 @@ import os
 from pathlib import Path
 
 #: The modules that hold numba kernels, relative to the package directory, each with the
-#: modules whose kernels or constants its kernels use (numba checks a module's own source).
+#: modules whose kernels, overloads or constants its kernels use, directly or not (numba
+#: checks a module's own source).
+_FRAMES = ("frames.py",)
+_CONTROL = ("_kernels.py", "frames.py", "rbf.py", "estimation.py", "control/common.py",
+            "control/_fused.py", "control/kernels.py", "_native.py")
+_PLANTS = ("frames.py", "_native.py", "plants/kernels.py")
 KERNEL_MODULES = {
     "_kernels.py": (),
-    "_plant_kernels.py": (),
-    "control/_fused.py": ("_kernels.py", "control/common.py"),
-    "_record.py": ("control/_fused.py", "_kernels.py", "control/common.py"),
-    "_flight.py": ("_kernels.py", "_plant_kernels.py", "_record.py", "control/_fused.py",
-                   "control/common.py"),
+    "_native.py": (),
+    "frames.py": (),
+    "rbf.py": ("_kernels.py",),
+    "estimation.py": ("_kernels.py",),
+    "allocation/pinv.py": (),
+    "control/_fused.py": _CONTROL,
+    "plants/kernels.py": _PLANTS,
+    "sim/actuation.py": _CONTROL + _PLANTS + ("allocation/pinv.py", "sim/actuation.py"),
+    "sim/loop.py": _CONTROL + _PLANTS + ("allocation/pinv.py", "sim/actuation.py",
+                                         "sim/loop.py"),
 }
 #: Modules whose constants the kernels read (frozen into the compiled code).
 CONSTANT_MODULES = ("control/common.py",)

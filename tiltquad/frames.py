@@ -224,8 +224,10 @@ def _vectors_into(kernel_id, a, b, out):
             euler_rates_into(a[k], b[k], out[k])
         elif kernel_id == 2:
             body_torque_into(a[k], b[k], out[k])
-        else:
+        elif kernel_id == 3:
             generalised_torque_into(a[k], b[k], out[k])
+        else:
+            r1_dot_times_into(a[k], b[k], out[k])
 
 
 @njit(cache=True)
@@ -286,6 +288,12 @@ def r1_inv(eta: np.ndarray) -> np.ndarray:
 def body_rates(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
     """omega_b = R1(eta) eta_dot, eq. (2): (3,) or (N, 3), rad/s."""
     return _vectors(0, eta, eta_dot)
+
+
+def r1_dot_times(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
+    """(dR1/dt) eta_dot along the motion eta_dot (the derivative of eq. (2)): (3,) or
+    (N, 3), rad/s^2."""
+    return _vectors(4, eta, eta_dot)
 
 
 def euler_rates(eta: np.ndarray, omega_b: np.ndarray) -> np.ndarray:

@@ -25,7 +25,6 @@ equation (eq. 3, inverted, with R1 of eq. 2).
 
 from .allocator import DEFAULT_TILT_MARGIN, Allocator
 from .answer import WRENCH_COMPONENTS, Allocation, to_json
-from .answer import pinv_answer as _pinv_answer  # noqa: F401  (tiltquad._flight reads it)
 from .pinv import FastPath
 from .polytope import ball_polytope
 from .trajectory import (

@@ -144,14 +144,9 @@ class Allocator:
     thrust_rate = _setting("thrust_rate", "Thrust rate limit, N/s, or None.")
     dt = _setting("dt", "The period between consecutive calls, s (for the rate limits).")
 
-    # Private names read by tests/ and tiltquad._flight (their public forms: `fast_path`).
+    # Private names the white-box tests read (the public form of the rest: `fast_path`).
     _face_normals = _setting("face_normals", "Per rotor its tilt half-space normals (f, 3).")
     _zeros = _setting("zeros", "n zeros (read-only): the angles held without a previous answer.")
-    _inv_kf = _setting("inv_kf", "1 / k_f (`FastPath.inv_kf`).")
-    _step_check = _setting("step_check", "`FastPath.step_check`.")
-    _accept_angle = _setting("accept_angle", "`FastPath.accept_angle`.")
-    _accept_thrust = _setting("accept_thrust", "`FastPath.accept_thrust`.")
-    _demand_cap = _setting("demand_cap", "`FastPath.demand_cap`.")
 
     # ---------------------------------------------------------------------------------------
 

@@ -24,7 +24,7 @@ import numpy as np
 from .. import frames
 from ..model import vehicle_params
 from ..plants import damping_force, damping_torque
-from ..trajectories import PAPER_REFERENCE, Reference
+from ..references import PAPER_REFERENCE, Reference, sample_block
 from ..uncertainty import Uncertainty
 
 if TYPE_CHECKING:
@@ -214,20 +214,6 @@ def format_report(report: TrajectoryReport) -> str:
     return "\n".join(lines)
 
 
-def _r1_dot(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
-    """Time derivative of R1(eta) (eq. 2), shape (3, 3)."""
-    sf, cf = math.sin(eta[0]), math.cos(eta[0])
-    st, ct = math.sin(eta[1]), math.cos(eta[1])
-    dphi, dtheta = float(eta_dot[0]), float(eta_dot[1])
-    return np.array(
-        [
-            [0.0, 0.0, -ct * dtheta],
-            [0.0, -sf * dphi, cf * ct * dphi - sf * st * dtheta],
-            [0.0, -cf * dphi, -sf * ct * dphi - cf * st * dtheta],
-        ]
-    )
-
-
 def paper_reference_wrenches(
     model: mujoco.MjModel,
     times: Sequence[float] | np.ndarray,
@@ -261,17 +247,17 @@ def paper_reference_wrenches(
     unc = uncertainty if uncertainty is not None else Uncertainty()
     mass = params.mass
     out = []
-    for t in np.asarray(times, dtype=float).tolist():
-        att = reference.attitude(t)
-        pos = reference.position(t)
-        eta, eta_dot, eta_ddot = att.pos, att.vel, att.acc
-        force_world = mass * pos.acc - mass * params.gravity - damping_force(
-            pos.vel, unc.trans_damping(t)
+    t_all = np.asarray(times, dtype=float).ravel()
+    block = sample_block(reference, t_all)
+    for k, t in enumerate(t_all.tolist()):
+        eta, eta_dot, eta_ddot = block[k, 0]
+        _, vel, acc = block[k, 1]
+        force_world = mass * acc - mass * params.gravity - damping_force(
+            vel, unc.trans_damping(t)
         )
         u = frames.rot_e2b(eta) @ force_world
-        r1 = frames.r1(eta)
-        omega = r1 @ eta_dot
-        omega_dot = r1 @ eta_ddot + _r1_dot(eta, eta_dot) @ eta_dot
+        omega = frames.body_rates(eta, eta_dot)
+        omega_dot = frames.body_rates(eta, eta_ddot) + frames.r1_dot_times(eta, eta_dot)
         inertia = unc.inertia(t, params.inertia)
         tau = (
             inertia * omega_dot

@@ -427,6 +427,7 @@ def simulate(
     status, message = "completed", ""
     k, code = 0, L.CONTINUE
     _fly = BoundKernel(L.fly)  # this flight's argument types
+    _fly(0, 0, pk, ck, ak, lk, columns, plog)  # compiled (first flight) or loaded, not timed
     start = time.perf_counter()
     with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
         while True:
