@@ -8,17 +8,17 @@ are logged as events (t, "WARN", text) in ``FlightLog.events``.
 
 * `RotorFailure` (rotor i, 1-based like the MJCF names ``thrust1..4``): from t on the rotor
   produces no thrust. The plant forces its thrust command and its lagged thrust to 0
-  (`tiltquad.mujoco_plant.MujocoPlant.fail_rotor`; a lost propeller, not a slow spin-down) and
+  (`tiltquad.plants.MujocoPlant.fail_rotor`; a lost propeller, not a slow spin-down) and
   the allocator is told: ``allocate(..., failed={i - 1})`` re-allocates over the healthy rotors.
 * `StuckJoint` (``servo{i}`` or ``push{i}``): from t on the hinge's position actuator holds the
-  angle the joint had at t (`MujocoPlant.stick_joint`). The allocator is not told (its API has no
+  angle the joint had at t (`tiltquad.plants.MujocoPlant.stick_joint`). The allocator is not told (its API has no
   stuck-joint input); the controller sees the effect through the state.
 * `SensorNoise`: zero-mean Gaussian noise, independent per component and per step, added to the
   state the controller sees (eta in rad, eta_dot in rad/s, xi in m, xi_dot in m/s); the plant,
   the log's state columns and the exit checks keep the true state. Seeded: the same seed gives
   the same noise.
 * `Gust`: a constant extra force (world frame, N) at the core body's centre of mass over
-  [t0, t1), through MuJoCo's ``xfrc_applied`` (`MujocoPlant.set_external_force`). Overlapping
+  [t0, t1), through MuJoCo's ``xfrc_applied`` (`tiltquad.plants.MujocoPlant.set_external_force`). Overlapping
   gusts add.
 
 Rotor failures, stuck joints and gusts need the MuJoCo plant (the paper plant of eq. (3) takes a
@@ -263,7 +263,9 @@ class FaultSchedule:
                                  f"{duration:g} s flight")
             if isinstance(f, SensorNoise):
                 continue
-            if not hasattr(plant, "fail_rotor"):
+            from .plants import ActuatedPlant
+
+            if not isinstance(plant, ActuatedPlant):
                 raise ValueError(f"{f.describe()}: needs the MuJoCo plant (the paper plant "
                                  "takes a body wrench: it has no rotors, hinges or external "
                                  "force input)")
