@@ -1,5 +1,9 @@
-"""Fixtures shared by the test modules. Module scope: a module may change its model (a plant
-given a model owns it), so each module gets its own."""
+"""Fixtures shared by the test modules.
+
+``model`` has module scope: a module may change its model (a plant given a model owns it), so
+each module gets its own. ``allocator`` has function scope: an allocator warm-starts its QPs
+from its last active set and remembers its last saturated answer, so every test gets a fresh
+one and no solver state is carried from one test to the next."""
 
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ def model() -> mujoco.MjModel:
     return load_model()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def allocator(model: mujoco.MjModel) -> Allocator:
-    """The default allocator of that model."""
+    """A fresh default allocator of that model (no solver history)."""
     return Allocator(model)

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tiltquad import frames
@@ -39,8 +39,18 @@ from tiltquad.uncertainty import Uncertainty
 
 FORWARD_RTOL = 1e-6  # issue acceptance 1
 FALSE_INFEASIBLE_MAX = 0.05  # issue acceptance 2
-ORACLE_BAND = 1e-6  # N: oracle slacks within this of 0 are too close to call
+# N: a demand whose deciding slack (an oracle's, or the pseudo-inverse's to its limits) is
+# within this of 0 is too close to call. 100 times the verdict tolerance (1e-6 N): far above
+# round-off (~1e-13 N) and DAQP's primal tolerance (1e-10), so outside the band the verdict,
+# the stage and the QP step are the same on any CPU and with any BLAS or DAQP version.
+ORACLE_BAND = 1e-4
 ANGLE_ATOL = 1e-12  # rad: commands within their ranges up to this
+# Two computations of one answer (other solver history, other code path to the same QP) agree
+# to this: thrust vectors (N) and wrench (N, N m) to 1e-9 of T_max = 20 N (DAQP solves to
+# 1e-10), hinge angles (rad) of rotors above IDLE_FRACTION T_max (below it the direction of a
+# thrust vector of a few mN is ill defined).
+SAME_F = 1e-9 * 20.0
+SAME_ANGLE = 1e-9
 
 
 def hover_wrench(model: mujoco.MjModel) -> np.ndarray:
@@ -104,12 +114,12 @@ def assert_within_limits(allocator: Allocator, answer: Allocation) -> None:
 
 
 def max_min_slack(allocator: Allocator, wrench: np.ndarray, failed: tuple[int, ...] = (),
-                  polytope: bool = False) -> float:
+                  polytope: bool = False, components: slice = slice(0, 6)) -> float:
     """The exact convex oracle: delta* = max over f with A f = w of the smallest slack (N) of
     every healthy rotor's limits, ||f_i|| <= T_max - delta, f_iz >= T_min + delta, each tilt
     half-space g . f_i <= -delta; failed rotors f_i = 0. delta* >= 0 <=> w is attainable.
-    With ``polytope`` the ball is replaced by the allocator's polytope (linear), to check the
-    QPs' own optimality."""
+    With ``polytope`` the ball is replaced by the allocator's polytope (linear): the QPs' own
+    set. ``components``: the rows of A f = w imposed (slice(3, 6): is the torque attainable?)."""
     n = allocator.n_rotors
     nvar = 3 * n + 1
     a_rows, b_rows, cones = [], [], []
@@ -119,7 +129,9 @@ def max_min_slack(allocator: Allocator, wrench: np.ndarray, failed: tuple[int, .
         b_rows.append(rhs)
         cones.append(cone)
 
-    add(np.hstack([allocator.wrench_matrix, np.zeros((6, 1))]), wrench, clarabel.ZeroConeT(6))
+    a = allocator.wrench_matrix[components]
+    add(np.hstack([a, np.zeros((len(a), 1))]), np.asarray(wrench)[components],
+        clarabel.ZeroConeT(len(a)))
     for i in range(n):
         cols = slice(3 * i, 3 * i + 3)
         if i in failed:
@@ -157,6 +169,73 @@ def max_min_slack(allocator: Allocator, wrench: np.ndarray, failed: tuple[int, .
     solution = solver.solve()
     assert str(solution.status) in ("Solved", "AlmostSolved"), solution.status
     return float(solution.x[-1])
+
+TORQUE = slice(3, 6)
+
+
+def pinv_slack(allocator: Allocator, wrench: np.ndarray, failed: tuple[int, ...] = (),
+               polytope: bool = False) -> float:
+    """The smallest slack (N) of the pseudo-inverse thrust vectors f = A_h^+ w of the healthy
+    rotors to their limits: the exact ball ||f_i|| <= T_max (with ``polytope``: the QPs'
+    polytope), f_iz >= T_min and the tilt half-spaces. For a full-rank A_h, > 0 <=> layer 1
+    answers an independent call."""
+    healthy = [i for i in range(allocator.n_rotors) if i not in failed]
+    cols = [3 * i + k for i in healthy for k in range(3)]
+    f = (np.linalg.pinv(allocator.wrench_matrix[:, cols]) @ wrench).reshape(-1, 3)
+    slack = math.inf
+    for fi, i in zip(f, healthy, strict=True):
+        t_max = allocator.thrust_max[i]
+        if polytope:
+            ball = allocator.ball_ratio * t_max - float((allocator.ball_normals @ fi).max())
+        else:
+            ball = t_max - float(np.linalg.norm(fi))
+        faces = -(allocator._face_normals[i] @ fi)
+        slack = min(slack, ball, fi[2] - allocator.thrust_min, float(faces.min(initial=math.inf)))
+    return float(slack)
+
+
+def verdict_is_close(allocator: Allocator, wrench: np.ndarray,
+                     failed: tuple[int, ...] = ()) -> bool:
+    """Whether ``wrench`` is within ORACLE_BAND (N) of a boundary that decides its verdict:
+    the pseudo-inverse's exact limits (layer 1 answers) or the QPs' attainable set (QP (a)
+    meets the demand). Away from both the verdict is the same whatever the solver history and
+    rounding (a feasible verdict <=> one of the two holds)."""
+    return (abs(pinv_slack(allocator, wrench, failed)) <= ORACLE_BAND
+            or abs(max_min_slack(allocator, wrench, failed, polytope=True)) <= ORACLE_BAND)
+
+
+def expected_step(allocator: Allocator, wrench: np.ndarray,
+                  failed: tuple[int, ...] = ()) -> tuple[str, str] | None:
+    """(stage, qp_step) of an independent call (no previous answer, no ``up``) from the
+    oracles: "pinv" if the pseudo-inverse is inside its exact limits, else QP (a) "exact" if
+    the demand is attainable within the QPs' set, else "torque_first" if its torque is, else
+    "weighted". None when a deciding slack is within ORACLE_BAND of 0 (too close to call)."""
+    deciding = pinv_slack(allocator, wrench, failed)
+    if abs(deciding) <= ORACLE_BAND:
+        return None
+    if deciding > 0:
+        return "pinv", ""
+    for components, step in ((slice(0, 6), "exact"), (TORQUE, "torque_first")):
+        slack = max_min_slack(allocator, wrench, failed, polytope=True, components=components)
+        if abs(slack) <= ORACLE_BAND:
+            return None
+        if slack > 0:
+            return "qp", step
+    return "qp", "weighted"
+
+
+def assert_same_answer(a: Allocation, b: Allocation, allocator: Allocator) -> None:
+    """Two computations of the answer to one demand agree to round-off at the QP's scale:
+    thrust vectors, achieved wrench and residual within SAME_F (N, N m), the angles of every
+    rotor above IDLE_FRACTION T_max in both within SAME_ANGLE (rad), and the verdict."""
+    assert a.feasible == b.feasible
+    np.testing.assert_allclose(a.f, b.f, rtol=0, atol=SAME_F)
+    np.testing.assert_allclose(a.achieved, b.achieved, rtol=0, atol=SAME_F)
+    np.testing.assert_allclose(a.residual, b.residual, rtol=0, atol=SAME_F)
+    lit = np.minimum(a.thrust, b.thrust) > IDLE_FRACTION * allocator.thrust_max
+    np.testing.assert_allclose(a.servo[lit], b.servo[lit], rtol=0, atol=SAME_ANGLE)
+    np.testing.assert_allclose(a.push[lit], b.push[lit], rtol=0, atol=SAME_ANGLE)
+
 
 def _qp_set_rows(allocator: Allocator, i: int, cols: slice, nvar: int) -> tuple[np.ndarray,
                                                                             np.ndarray]:
@@ -335,7 +414,8 @@ def test_margin_certifies_a_ball_of_attainable_wrenches(model: mujoco.MjModel,
 # Acceptance 3: infeasible demands
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     st.lists(
         st.one_of(
@@ -351,12 +431,15 @@ def test_margin_certifies_a_ball_of_attainable_wrenches(model: mujoco.MjModel,
 def test_any_finite_demand_gets_finite_commands_within_limits(
     allocator: Allocator, wrench: list[float], failed: tuple[int, ...]
 ) -> None:
+    """(The examples share this test's fresh allocator: the invariants asserted hold
+    whatever its solver history.)"""
     answer = allocator.allocate(np.array(wrench), failed=set(failed))
     assert_within_limits(allocator, answer)
     assert answer.failed == failed
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     st.lists(st.floats(min_value=-200.0, max_value=200.0), min_size=6, max_size=6),
     st.lists(
@@ -368,11 +451,11 @@ def test_any_finite_demand_gets_finite_commands_within_limits(
     st.booleans(),
 )
 def test_chained_demands_get_finite_commands_within_limits(
-    model: mujoco.MjModel, first: list[float], second: list[float], failed: tuple[int, ...],
+    rate_allocators, first: list[float], second: list[float], failed: tuple[int, ...],
     rated: bool,
 ) -> None:
     """The same with the previous answer given (continuity term, and rate limits)."""
-    allocator = _rate_allocators(model, (SERVO_RATE, THRUST_RATE) if rated else (None, None))
+    allocator = rate_allocators((SERVO_RATE, THRUST_RATE) if rated else (None, None))
     previous = allocator.allocate(np.array(first), failed=set(failed))
     answer = allocator.allocate(np.array(second), previous, failed=set(failed))
     assert_within_limits(allocator, answer)
@@ -381,7 +464,9 @@ def test_chained_demands_get_finite_commands_within_limits(
 
 def test_torque_is_met_before_the_force(model: mujoco.MjModel, allocator: Allocator) -> None:
     """Attainable torque with an impossible force: zero torque residual, and the force error
-    is the least possible given that torque (the conic oracle over the same polytopes)."""
+    is the least possible given that torque (the conic oracle over the same polytopes). Only
+    demands the oracles call clearly (`expected_step`: out of reach, torque within reach, by
+    ORACLE_BAND) are checked, the QP step among them."""
     rng = np.random.default_rng(3)
     checked = 0
     for _ in range(60):
@@ -389,9 +474,9 @@ def test_torque_is_met_before_the_force(model: mujoco.MjModel, allocator: Alloca
         u = rng.normal(size=3) * 40 + [0, 0, 60]
         wrench = np.concatenate([u, tau])
         answer = allocator.allocate(wrench)
-        if answer.feasible:
+        if expected_step(allocator, wrench) != ("qp", "torque_first"):
             continue
-        assert answer.qp_step == "torque_first"
+        assert not answer.feasible and answer.qp_step == "torque_first"
         assert np.abs(answer.residual[3:]).max() <= allocator.tolerance
         best = min_force_error_with_torque(allocator, wrench)
         force_error = np.linalg.norm(answer.residual[:3])
@@ -408,6 +493,8 @@ def test_straight_up_beyond_the_thrust_limit(model: mujoco.MjModel, allocator: A
     # All four at the polytope's top facet: rho T_max each, untilted.
     np.testing.assert_allclose(answer.thrust, allocator.ball_ratio * 20.0, rtol=1e-9)
     np.testing.assert_allclose(answer.servo, 0, atol=1e-9)
+    # The top facets bind by a clear margin (200 N asked, 4 rho T_max = 78 N possible: the
+    # multipliers are far from 0), so their labels are asserted.
     assert all(f"thrust_max[{i}]" in answer.active for i in range(4))
     assert answer.residual[2] == pytest.approx(4 * allocator.ball_ratio * 20.0 - 200)
 
@@ -417,6 +504,9 @@ def test_unattainable_torque_is_traded_against_force_with_heavy_weight(
 ) -> None:
     wrench = np.array([0, 0, 20, 0, 0, 50.0])  # 50 N m of yaw
     answer = allocator.allocate(wrench)
+    # The torque is out of reach by a clear margin (the oracle's slack is far below 0), so the
+    # QP step is asserted.
+    assert max_min_slack(allocator, wrench, polytope=True, components=TORQUE) < -1.0
     assert answer.qp_step == "weighted" and not answer.feasible
     assert_within_limits(allocator, answer)
     # The yaw torque is pushed to its limit: the torque error is within 1e-3 of the best
@@ -533,30 +623,48 @@ def test_thrust_along_the_arm_holds_the_servo_angle(model: mujoco.MjModel) -> No
 
 def test_qp_answer_equals_the_pseudo_inverse_where_both_apply(model: mujoco.MjModel,
                                                               allocator: Allocator) -> None:
-    """QP (a) returns the minimum-norm answer: the allocation is continuous across layers."""
+    """QP (a) returns the minimum-norm answer: the allocation is continuous across layers.
+    Where the pseudo-inverse is inside both its exact limits and the QPs' polytopes by
+    ORACLE_BAND (so that layer 1 answers and QP (a) is feasible on any CPU), the layers'
+    labels are asserted and their thrust vectors agree."""
     rng = np.random.default_rng(6)
     problem = allocator._problem(frozenset())
+    checked = 0
     for wrench in random_wrenches(model, rng, 40, force_sd=5.0, torque_sd=1.0):
         fast = allocator.allocate(wrench)
-        assert fast.stage == "pinv"
         slow = allocator._qp(wrench, wrench.tolist(), problem, allocator._zeros,
                              allocator._zeros)
-        assert slow.qp_step == "exact"
         np.testing.assert_allclose(slow.f, fast.f, atol=1e-8)
         np.testing.assert_allclose(slow.servo, fast.servo, atol=1e-8)
+        if min(pinv_slack(allocator, wrench), pinv_slack(allocator, wrench, polytope=True)) \
+                > ORACLE_BAND:
+            assert fast.stage == "pinv" and slow.qp_step == "exact"
+            checked += 1
+    assert checked >= 35
 
 
 def test_answers_do_not_depend_on_the_solver_history(model: mujoco.MjModel) -> None:
     """DAQP warm-starts from its last active set; the QPs are strictly convex, so the answer
-    of a demand is the same whatever came before."""
+    of a demand is the same whatever came before: the same thrust vectors (1e-6 N: DAQP's
+    answers from two active-set histories) and wrench, and, for the demands the oracles call
+    clearly (`expected_step`), the stage, QP step and verdict they call."""
     rng = np.random.default_rng(9)
     wrenches = random_wrenches(model, rng, 60)
     first = [Allocator(model).allocate(w) for w in wrenches]  # fresh solver for each
     shared = Allocator(model)
+    called = {"pinv": 0, "exact": 0, "torque_first": 0, "weighted": 0}
     for w, ref in zip(wrenches[::-1], first[::-1], strict=True):
         answer = shared.allocate(w)
-        assert answer.feasible == ref.feasible and answer.qp_step == ref.qp_step
         np.testing.assert_allclose(answer.f, ref.f, atol=1e-6)
+        np.testing.assert_allclose(answer.achieved, ref.achieved, atol=1e-5)
+        step = expected_step(shared, w)
+        if step is None:
+            continue
+        for a in (answer, ref):
+            assert (a.stage, a.qp_step) == step
+            assert a.feasible == (step[1] in ("", "exact"))
+        called[step[1] or "pinv"] += 1
+    assert sum(called.values()) >= 55 and min(called.values()) >= 3, called
 
 
 def test_thrust_min_is_respected(model: mujoco.MjModel) -> None:
@@ -569,9 +677,11 @@ def test_thrust_min_is_respected(model: mujoco.MjModel) -> None:
 
 
 def test_geometry_and_model_give_the_same_allocator(model: mujoco.MjModel) -> None:
-    a = Allocator(model).allocate([2, 1, 30, 0.1, 0.2, 0.3])
-    b = Allocator(rotor_geometry(model)).allocate([2, 1, 30, 0.1, 0.2, 0.3])
-    np.testing.assert_array_equal(a.f, b.f)
+    """A layer-1 answer and a saturated QP answer: the same commands (`assert_same_answer`)."""
+    from_model, from_geometry = Allocator(model), Allocator(rotor_geometry(model))
+    for wrench in ([2, 1, 30, 0.1, 0.2, 0.3], [0, 0, 200, 0, 0, 0], [9, -4, 40, 1.5, 0, 0.4]):
+        assert_same_answer(from_model.allocate(wrench), from_geometry.allocate(wrench),
+                           from_model)
 
 
 def test_ball_polytope_is_inside_the_ball() -> None:
@@ -811,7 +921,11 @@ def test_saturated_demands_give_continuous_angles(model: mujoco.MjModel,
     assert np.sqrt(np.mean(r_new[:, 3:] ** 2)) <= np.sqrt(np.mean(r_old[:, 3:] ** 2)) + 1e-2
     assert np.abs(r_new[:, 3:]).max() <= np.abs(r_old[:, 3:]).max() + 1e-2
     assert np.sqrt(np.mean(r_new[:, :3] ** 2)) <= 1.05 * np.sqrt(np.mean(r_old[:, :3] ** 2))
-    assert [a.feasible for a in new] == [a.feasible for a in old]  # same verdicts
+    # Same verdicts, but for demands within ORACLE_BAND of a verdict boundary.
+    differ = [k for k, (a, b) in enumerate(zip(new, old, strict=True)) if a.feasible != b.feasible]
+    assert len(differ) <= 5, differ
+    for k in differ:
+        assert verdict_is_close(Allocator(model), saturated_flight[k]), k
 
 
 def test_closed_loop_flight_has_continuous_angles(model: mujoco.MjModel) -> None:
@@ -835,8 +949,9 @@ def test_rate_limits_bound_every_step(model: mujoco.MjModel, saturated_flight: n
     allocator = Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE)
     dt = allocator.dt
     previous = allocator.allocate(saturated_flight[0], failed=set(failed))
-    stages, labels = set(), set()
+    stages = set()
     healthy = [i for i in range(4) if i not in failed]
+    counts = {"servo_rate": 0, "push_rate": 0, "thrust_rate": 0}
     for wrench in saturated_flight[1:1500]:
         answer = allocator.allocate(wrench, previous, failed=set(failed))
         assert_within_limits(allocator, answer)
@@ -844,10 +959,16 @@ def test_rate_limits_bound_every_step(model: mujoco.MjModel, saturated_flight: n
         assert np.all(np.abs(answer.push - previous.push)[healthy] <= SERVO_RATE * dt)
         assert np.all(np.abs(answer.thrust - previous.thrust)[healthy] <= THRUST_RATE * dt)
         stages.add(answer.stage)
-        labels.update(s.split("[")[0] for s in answer.active)
+        for label in answer.active:
+            name = label.split("[")[0]
+            if name in counts:
+                counts[name] += 1
         previous = answer
     assert "rate" in stages
-    assert {"servo_rate", "push_rate", "thrust_rate"} <= labels
+    # Each kind of rate limit reported, in many calls (> 700 of 1500 each here: one call's
+    # label is a matter of round-off where a limit is reached with a zero multiplier).
+    print(f"\nfailed={failed}: rate limits reported {counts}")
+    assert min(counts.values()) >= 20, counts
 
 
 def test_rate_limits_in_the_closed_loop(model: mujoco.MjModel) -> None:
@@ -868,10 +989,21 @@ def test_rate_step_keeps_answers_within_reach(model: mujoco.MjModel) -> None:
     times = np.arange(0.0, 2.0, 1e-3)
     wrenches = paper_reference_wrenches(model, times)
     free = _chain(Allocator(model), wrenches)
-    rated = _chain(Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE), wrenches)
+    rated_allocator = Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE)
+    rated = _chain(rated_allocator, wrenches)
+    # Clear of every decision: the pseudo-inverse inside its limits by > 1e-3 T_max and every
+    # step well within the rate limits and the fast path's 0.05 rad; so layer 1 answers.
+    assert min(a.margin for a in free) > 1e-3
+    assert np.abs(np.diff(_angles(free), axis=0)).max() < 0.5 * SERVO_RATE * 1e-3
+    assert np.abs(np.diff([a.thrust for a in free], axis=0)).max() < 0.5 * THRUST_RATE * 1e-3
     assert all(a.stage == "pinv" for a in rated)
-    for a, b in zip(free, rated, strict=True):
-        np.testing.assert_array_equal(a.f, b.f)
+    assert all(a.feasible for a in rated)
+    for field in ("f", "achieved", "thrust"):  # thrust above 5 N throughout: angles too
+        np.testing.assert_allclose(np.array([getattr(a, field) for a in rated]),
+                                   np.array([getattr(a, field) for a in free]), rtol=0,
+                                   atol=SAME_F, err_msg=field)
+    assert min(a.thrust.min() for a in free) > IDLE_FRACTION * 20.0
+    np.testing.assert_allclose(_angles(rated), _angles(free), rtol=0, atol=SAME_ANGLE)
 
 
 def test_a_far_demand_is_approached_at_the_rate_limits(model: mujoco.MjModel) -> None:
@@ -880,18 +1012,21 @@ def test_a_far_demand_is_approached_at_the_rate_limits(model: mujoco.MjModel) ->
     allocator = Allocator(model, servo_rate=SERVO_RATE, thrust_rate=THRUST_RATE)
     target = np.array([12.0, -8.0, 26.0, 0.3, -0.2, 0.4])
     final = allocator.allocate(target)
-    assert final.feasible
+    # Feasible by a clear margin: an infeasible answer on the way can only be the rate stage's.
+    assert final.feasible and final.margin > 0.1
     previous = allocator.allocate(hover_wrench(model))
     steps, limited, errors = 0, 0, []
+    full_step = (1 - 1e-6) * SERVO_RATE * allocator.dt
     while True:
         answer = allocator.allocate(target, previous)
-        assert np.abs(answer.servo - previous.servo).max() <= SERVO_RATE * allocator.dt
-        assert np.abs(answer.push - previous.push).max() <= SERVO_RATE * allocator.dt
+        moved = max(np.abs(answer.servo - previous.servo).max(),
+                    np.abs(answer.push - previous.push).max())
+        assert moved <= SERVO_RATE * allocator.dt
         steps += 1
         if answer.feasible:
             break
         assert answer.stage == "rate"
-        limited += any(s.startswith(("servo_rate", "push_rate")) for s in answer.active)
+        limited += moved >= full_step  # some hinge slews at its rate limit
         errors.append(np.abs(answer.residual).max())
         assert steps < 200
         previous = answer
@@ -907,12 +1042,15 @@ def test_a_far_demand_is_approached_at_the_rate_limits(model: mujoco.MjModel) ->
 def test_continuity_never_changes_a_verdict(model: mujoco.MjModel, allocator: Allocator) -> None:
     """Chained calls (each given the previous answer, as in flight) along a random walk across
     the boundary of the attainable set: the same verdicts as independent calls (which the
-    conic oracle checks above), commands within limits."""
+    conic oracle checks above), commands within limits. The chain and the independent calls
+    have their own allocators; a verdict may differ only for a demand within ORACLE_BAND of a
+    verdict boundary (the oracles decide)."""
     rng = np.random.default_rng(12)
     chained = Allocator(model)
     w = hover_wrench(model)
     previous = None
     verdicts = []
+    close = 0
     for k in range(1500):
         w = w + np.concatenate([rng.normal(size=3) * 2.0, rng.normal(size=3) * 0.2])
         w = hover_wrench(model) + 0.99 * (w - hover_wrench(model))  # stay near hover
@@ -920,7 +1058,9 @@ def test_continuity_never_changes_a_verdict(model: mujoco.MjModel, allocator: Al
         if k % 10 == 0:
             assert_within_limits(chained, previous)
         alone = allocator.allocate(w)
-        assert previous.feasible == alone.feasible, w
+        if previous.feasible != alone.feasible:
+            assert verdict_is_close(allocator, w), w
+            close += 1
         if previous.feasible:
             np.testing.assert_allclose(previous.achieved, w, atol=1e-6)
         verdicts.append(previous.feasible)
@@ -930,6 +1070,7 @@ def test_continuity_never_changes_a_verdict(model: mujoco.MjModel, allocator: Al
     crossings = int(np.count_nonzero(verdicts[1:] != verdicts[:-1]))
     assert verdicts.sum() >= 50 and (~verdicts).sum() >= 50 and crossings >= 10, (
         verdicts.sum(), (~verdicts).sum(), crossings)
+    assert close <= 3
 
 
 def test_continuity_keeps_the_verdict_beyond_the_polytope(model: mujoco.MjModel) -> None:
@@ -967,7 +1108,8 @@ def test_nearly_idle_rotor_keeps_its_angles_when_saturated(model: mujoco.MjModel
     assert free.servo[0] < -1.4  # without the hold: the corner at -85 deg
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     st.lists(st.floats(min_value=-80.0, max_value=80.0), min_size=6, max_size=6),
     st.lists(st.floats(min_value=-80.0, max_value=80.0), min_size=6, max_size=6),
@@ -975,10 +1117,10 @@ def test_nearly_idle_rotor_keeps_its_angles_when_saturated(model: mujoco.MjModel
     st.sampled_from([(SERVO_RATE, THRUST_RATE), (SERVO_RATE, None), (None, 50.0)]),
 )
 def test_rate_limited_commands_are_always_within_reach(
-    model: mujoco.MjModel, first: list[float], second: list[float], failed: tuple[int, ...],
-    rates: tuple[float | None, float | None],
+    model: mujoco.MjModel, rate_allocators, first: list[float], second: list[float],
+    failed: tuple[int, ...], rates: tuple[float | None, float | None],
 ) -> None:
-    allocator = _rate_allocators(model, rates)
+    allocator = rate_allocators(rates)
     previous = allocator.allocate(np.array(first) + hover_wrench(model), failed=set(failed))
     answer = allocator.allocate(np.array(second) + hover_wrench(model), previous,
                                 failed=set(failed))
@@ -992,13 +1134,21 @@ def test_rate_limited_commands_are_always_within_reach(
         assert np.all(np.abs(answer.thrust - previous.thrust)[healthy] <= thrust_rate * 1e-3)
 
 
-_RATE_ALLOCATORS: dict[tuple, Allocator] = {}
+@pytest.fixture()
+def rate_allocators(model: mujoco.MjModel):
+    """``get((servo_rate, thrust_rate))``: this test's allocator with those rate limits,
+    created fresh for the test on first use. The examples of one hypothesis test share it
+    (its warm start carries over between them): they assert per-answer invariants (finite,
+    within limits and within rate x dt of the previous answer), which hold whatever the
+    solver history."""
+    made: dict[tuple, Allocator] = {}
 
+    def get(rates: tuple) -> Allocator:
+        if rates not in made:
+            made[rates] = Allocator(model, servo_rate=rates[0], thrust_rate=rates[1])
+        return made[rates]
 
-def _rate_allocators(model: mujoco.MjModel, rates: tuple) -> Allocator:
-    if rates not in _RATE_ALLOCATORS:
-        _RATE_ALLOCATORS[rates] = Allocator(model, servo_rate=rates[0], thrust_rate=rates[1])
-    return _RATE_ALLOCATORS[rates]
+    return get
 
 
 @pytest.mark.parametrize(
@@ -1026,9 +1176,14 @@ def test_bad_rate_arguments_raise_naming_the_value(model: mujoco.MjModel, kwargs
 WEIGHT = 2.878 * 9.81  # N, the model's m g (checked in test_lift_floor_fixture_weight)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def floored(model: mujoco.MjModel) -> Allocator:
+    """A fresh allocator with a lift floor of 1.15 m g (no solver history)."""
     return Allocator(model, lift_floor=1.15 * WEIGHT)
+
+
+# N: the lift floor binds (or is slack) by a clear margin beyond 1e-3 T_max (T_max = 20 N).
+FLOOR_CLEAR = 1e-3 * 20.0
 
 
 def test_lift_floor_fixture_weight(model: mujoco.MjModel) -> None:
@@ -1048,7 +1203,9 @@ def lift_floor_oracle(allocator: Allocator, wrench: np.ndarray, failed: tuple[in
     QP set (polytope, tilt half-spaces, f_z >= T_min; failed rotors f_i = 0):
     L = min(up . u, lift_floor, max up . A_u f); then t* = min ||A_tau f - tau|| s.t.
     up . A_u f >= L; then F* = min ||A_u f - u|| s.t. that and ||A_tau f - tau|| <= t*.
-    Returns (L, t*, F*)."""
+    Returns (L, t*, F*, the lift up . A_u f of min ||A_u f - u|| s.t. A_tau f = the torque
+    reached, without the row up . A_u f >= L: below L the row binds with a positive
+    multiplier in the allocator's last QP)."""
     a = allocator.wrench_matrix
     n = allocator.n_rotors
     nvar = 3 * n + 1  # f, s (an epigraph variable)
@@ -1095,11 +1252,17 @@ def lift_floor_oracle(allocator: Allocator, wrench: np.ndarray, failed: tuple[in
     cost[-1] = 1
     r1, b1, c1 = norm_cone(a[3:], wrench[3:], None)
     x = solve(cost, [lift_row[0], r1], [lift_row[1], b1], [lift_row[2], c1])
-    torque_error = float(np.linalg.norm(a[3:] @ x[: 3 * n] - wrench[3:]))
+    reached = a[3:] @ x[: 3 * n]  # unique: the projection of tau on a convex set
+    torque_error = float(np.linalg.norm(reached - wrench[3:]))
     r2, b2, c2 = norm_cone(a[3:], wrench[3:], torque_error * (1 + 1e-9) + 1e-9)
     r3, b3, c3 = norm_cone(a[:3], wrench[:3], None)
     x = solve(cost, [lift_row[0], r2, r3], [lift_row[1], b2, b3], [lift_row[2], c2, c3])
-    return floor, torque_error, float(np.linalg.norm(a[:3] @ x[: 3 * n] - wrench[:3]))
+    force_error = float(np.linalg.norm(a[:3] @ x[: 3 * n] - wrench[:3]))
+    # The allocator's last QP without the lift row: the least force error with the torque it
+    # reached, A_tau f = that torque (A_u f, so the lift, is unique: a projection).
+    fixed = np.hstack([a[3:], np.zeros((3, 1))])
+    x = solve(cost, [fixed, r3], [reached, b3], [clarabel.ZeroConeT(3), c3])
+    return floor, torque_error, force_error, float(g @ x[: 3 * n])
 
 
 @pytest.mark.parametrize(
@@ -1112,9 +1275,15 @@ def test_lift_floor_against_the_conic_oracle(model: mujoco.MjModel, floored: All
                                              torque_sd: float) -> None:
     """Saturated demands at random attitudes: the answer lifts at least L along up, its
     torque error is the least possible above that floor, and its force error the least
-    possible given that torque (Clarabel, the same lexicographic problem)."""
+    possible given that torque (Clarabel, the same lexicographic problem). "lift_floor" is
+    listed where the floor binds by a clear margin (the allocator's last QP, the least force
+    error at the torque reached, would lift FLOOR_CLEAR below L without the floor's row: the
+    row's multiplier is positive), and never where the answer lifts FLOOR_CLEAR above L; with
+    the row at its bound and a zero multiplier the label is a matter of round-off and is not
+    asserted. The QP step "weighted" is asserted where the torque is out of reach above the
+    floor by ORACLE_BAND."""
     rng = np.random.default_rng(61 + len(failed) * 7 + sum(failed))
-    steps = {"torque_first": 0, "weighted": 0, "floor_active": 0}
+    steps = {"torque_first": 0, "weighted": 0, "floor_binds": 0, "floor_slack": 0}
     for _ in range(60):
         up = random_up(rng)
         wrench = np.concatenate([up * WEIGHT * rng.uniform(*lift_scale)
@@ -1123,63 +1292,90 @@ def test_lift_floor_against_the_conic_oracle(model: mujoco.MjModel, floored: All
         assert_within_limits(floored, answer)
         if answer.feasible:
             continue
-        floor, torque_error, force_error = lift_floor_oracle(floored, wrench, failed, up)
+        floor, torque_error, force_error, free_lift = lift_floor_oracle(floored, wrench,
+                                                                        failed, up)
         lift = float(up @ answer.achieved[:3])
         assert lift >= floor - 1e-6
         err_tau = float(np.linalg.norm(answer.residual[3:]))
         assert torque_error - 1e-6 <= err_tau <= torque_error * (1 + 1e-6) + 1e-6
         err_force = float(np.linalg.norm(answer.residual[:3]))
         assert force_error - 1e-6 <= err_force <= force_error * (1 + 1e-4) + 1e-4
+        if torque_error > ORACLE_BAND:  # the torque is out of reach above the floor
+            assert answer.qp_step == "weighted"
         steps[answer.qp_step] += 1
-        steps["floor_active"] += "lift_floor" in answer.active
-    # Both levels of the torque and the floor itself took part.
+        if lift > floor + FLOOR_CLEAR:
+            assert "lift_floor" not in answer.active, (lift, floor)
+            steps["floor_slack"] += 1
+        elif free_lift < floor - FLOOR_CLEAR:
+            assert "lift_floor" in answer.active, (free_lift, floor, answer.active)
+            assert lift <= floor + 1e-6  # held at the floor
+            steps["floor_binds"] += 1
+    print(f"\nfailed={failed}: {steps}")
+    # Both levels of the torque, and the floor binding and slack, took part.
     assert steps["torque_first"] >= 5 and steps["weighted"] >= 5, steps
-    assert steps["floor_active"] >= 10, steps
+    assert steps["floor_binds"] >= 10 and steps["floor_slack"] >= 5, steps
 
 
-def test_up_without_a_lift_floor_changes_nothing(model: mujoco.MjModel,
-                                                 allocator: Allocator) -> None:
+def test_up_without_a_lift_floor_changes_nothing(model: mujoco.MjModel) -> None:
     """The default allocator (no lift floor) gives the same answers with or without ``up``,
-    alone and chained, intact and with a rotor failed."""
+    alone and chained, intact and with a rotor failed. Each of the four call streams has its
+    own fresh allocator (an allocator warm-starts from its own last call), and the answers
+    are compared by what they command (`assert_same_answer`); a verdict may differ only for a
+    demand within ORACLE_BAND of a verdict boundary, and then that chain's comparison ends
+    (its previous answers differ from there on)."""
     rng = np.random.default_rng(62)
+    compared = 0
     for failed in ((), (1,)):
+        plain, with_up, chain, chain_up = (Allocator(model) for _ in range(4))
         previous = previous_up = None
+        chained = True
         for wrench in random_wrenches(model, rng, 150):
             up = random_up(rng)
-            plain = allocator.allocate(wrench, failed=set(failed))
-            with_up = allocator.allocate(wrench, failed=set(failed), up=up)
-            previous = allocator.allocate(wrench, previous, set(failed))
-            previous_up = allocator.allocate(wrench, previous_up, set(failed), up=up)
-            for a, b in ((plain, with_up), (previous, previous_up)):
-                for name in ("thrust", "servo", "push", "residual"):  # to DAQP's warm start
-                    np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-9)
-                assert (a.feasible, a.qp_step, a.active) == (b.feasible, b.qp_step, b.active)
+            a = plain.allocate(wrench, failed=set(failed))
+            b = with_up.allocate(wrench, failed=set(failed), up=up)
+            pairs = [(a, b, False)]
+            if chained:
+                previous = chain.allocate(wrench, previous, set(failed))
+                previous_up = chain_up.allocate(wrench, previous_up, set(failed), up=up)
+                pairs.append((previous, previous_up, True))
+            for x, y, in_chain in pairs:
+                if x.feasible != y.feasible:
+                    assert verdict_is_close(plain, wrench, failed), (wrench, x, y)
+                    chained = chained and not in_chain
+                    continue
+                assert_same_answer(x, y, plain)
+                compared += 1
+    assert compared >= 550  # of 600
 
 
-def test_lift_floor_changes_no_verdict_and_no_feasible_answer(
-        model: mujoco.MjModel, allocator: Allocator, floored: Allocator) -> None:
+def test_lift_floor_changes_no_verdict_and_no_feasible_answer(model: mujoco.MjModel) -> None:
     """Feasible demands get the same answer with the floor (it acts on saturated answers
     only), and every verdict is the same; chained calls too (the floor changes saturated
-    answers, so the chains differ after them, but not their verdicts)."""
+    answers, so the chains differ after them, but not their verdicts). Independent calls and
+    each chain have their own fresh allocators; a verdict may differ only for a demand within
+    ORACLE_BAND of a verdict boundary (the oracles decide)."""
     rng = np.random.default_rng(63)
     for failed in ((), (2,)):
+        plain, floored = Allocator(model), Allocator(model, lift_floor=1.15 * WEIGHT)
+        plain_chain = Allocator(model)
+        floor_chain = Allocator(model, lift_floor=1.15 * WEIGHT)
         chain_plain = chain_floor = None
-        saturated = 0
+        saturated = close = 0
         for wrench in random_wrenches(model, rng, 200, force_sd=12.0, torque_sd=2.0):
             up = random_up(rng)
-            plain = allocator.allocate(wrench, failed=set(failed))
-            floor = floored.allocate(wrench, failed=set(failed), up=up)
-            assert plain.feasible == floor.feasible
-            if plain.feasible:
-                for name in ("thrust", "servo", "push", "residual"):
-                    np.testing.assert_allclose(getattr(plain, name), getattr(floor, name),
-                                               atol=1e-9)
-            saturated += not plain.feasible
-            chain_plain = allocator.allocate(wrench, chain_plain, set(failed))
-            chain_floor = floored.allocate(wrench, chain_floor, set(failed), up=up)
-            assert chain_plain.feasible == chain_floor.feasible
+            a = plain.allocate(wrench, failed=set(failed))
+            b = floored.allocate(wrench, failed=set(failed), up=up)
+            chain_plain = plain_chain.allocate(wrench, chain_plain, set(failed))
+            chain_floor = floor_chain.allocate(wrench, chain_floor, set(failed), up=up)
             assert_within_limits(floored, chain_floor)
-        assert saturated >= 10
+            if a.feasible != b.feasible or chain_plain.feasible != chain_floor.feasible:
+                assert verdict_is_close(plain, wrench, failed), (wrench, a, b)
+                close += 1
+                continue
+            if a.feasible:
+                assert_same_answer(a, b, plain)
+            saturated += not a.feasible
+        assert saturated >= 10 and close <= 2
 
 
 def test_lift_floor_on_chained_saturated_calls(model: mujoco.MjModel,
@@ -1200,7 +1396,7 @@ def test_lift_floor_on_chained_saturated_calls(model: mujoco.MjModel,
         assert_within_limits(floored, previous)
         if previous.feasible:
             continue
-        floor, torque_error, _ = lift_floor_oracle(floored, wrench, (0,), up)
+        floor, torque_error, _, _ = lift_floor_oracle(floored, wrench, (0,), up)
         assert float(up @ previous.achieved[:3]) >= floor - soft
         assert np.linalg.norm(previous.residual[3:]) <= torque_error + soft
         checked += 1
@@ -1260,5 +1456,14 @@ def test_simulate_passes_the_up_axis_and_the_floor_shows_in_the_log(
     assert log.status == "completed"
     ups = np.array([p[0] for p in recorder.pairs])
     np.testing.assert_allclose(ups, np.array([p[1] for p in recorder.pairs]), atol=1e-9)
-    assert any("lift_floor" in a.active for a in recorder.answers)
+    # The first call (independent: no previous answer) is saturated with the floor binding by
+    # a clear margin (the allocator's last QP without the row would lift FLOOR_CLEAR below
+    # L: 0.13 N here), so its label, and the saturation event it opens, name the floor.
+    first = recorder.answers[0]
+    floor, _, _, free_lift = lift_floor_oracle(recorder.allocator, np.array(first.demanded),
+                                               (), ups[0] / np.linalg.norm(ups[0]))
+    assert not first.feasible and free_lift < floor - FLOOR_CLEAR, (free_lift, floor)
+    assert "lift_floor" in first.active
     assert any("lift_floor" in text for _, _, text in log.events)
+    # After the failure the floor binds again, in many saturated answers (15 here).
+    assert sum("lift_floor" in a.active for a in recorder.answers[300:]) >= 5
