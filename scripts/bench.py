@@ -1,6 +1,6 @@
 """tiltquad benchmarks: medians and ratios measured in one run, on this machine.
 
-    python scripts/bench.py [--only paper,estimator,mujoco,integrator,allocation]
+    python scripts/bench.py [--only paper,estimator,mujoco,integrator,allocation,rerun]
                             [--duration 20]
 
 * paper: wall time of the paper's 20 s flight on the paper plant, AFTNC and ANC (m1 = 512,
@@ -15,6 +15,8 @@
   integrator: wall time and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
+* rerun: wall time of writing the Rerun log (tiltquad.rerun_log.write_rrd) of the 20 s
+  MuJoCo flight at 1 kHz, every field logged.
 
 Timings are medians over repeated calls; the machine is shared, so compare ratios measured
 in the same run rather than numbers across runs.
@@ -245,9 +247,35 @@ def bench_allocation() -> None:
               f"p99 {r['p99_us']:7.1f} us")
 
 
+def bench_rerun(duration: float, repeats: int = 3) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from tiltquad.allocation import Allocator
+    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.rerun_log import write_rrd
+
+    plant = MujocoPlant()
+    log = simulate(plant, make_controller("aftnc", plant.params), duration,
+                   allocator=Allocator(plant.model), plant_name="mujoco")
+    print(f"== Rerun log of the {log.duration_s:g} s MuJoCo flight, {log.t.size} steps, every "
+          f"field (median of {repeats} writes) ==")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "flight.rrd"
+        walls = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            write_rrd(log, path, geometry=plant.geometry)
+            walls.append(time.perf_counter() - start)
+        size = path.stat().st_size
+    wall = statistics.median(walls)
+    print(f"write_rrd {wall:6.2f} s   {wall / log.t.size * 1e6:6.1f} us/step   "
+          f"file {size / 1e6:.1f} MB")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="paper,estimator,mujoco,integrator,allocation")
+    parser.add_argument("--only", default="paper,estimator,mujoco,integrator,allocation,rerun")
     parser.add_argument("--duration", type=float, default=20.0)
     args = parser.parse_args()
     parts = set(args.only.split(","))
@@ -261,6 +289,8 @@ def main() -> None:
         bench_integrator(args.duration)
     if "allocation" in parts:
         bench_allocation()
+    if "rerun" in parts:
+        bench_rerun(args.duration)
 
 
 if __name__ == "__main__":

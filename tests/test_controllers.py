@@ -105,8 +105,12 @@ def test_applied_wrench_feeds_the_filters_and_holds_the_integrals():
     s = plant.state
     for _ in range(50):
         oa, ob = a.update(s, PAPER_REFERENCE), b.update(s, PAPER_REFERENCE)
-        np.testing.assert_array_equal(oa.wrench.force, ob.wrench.force)
-        # Telling b that exactly the demand was applied, without anti-windup, changes nothing.
+        # Telling b that exactly the demand was applied, without anti-windup, changes nothing
+        # (b's filters take the wrench recomputed from the applied one: equal to round-off,
+        # 1e-12 of the weight m g ~ 28 N and of the torque's 1 N m scale).
+        np.testing.assert_allclose(ob.wrench.force, oa.wrench.force, rtol=1e-12,
+                                   atol=1e-12 * PARAMS.mass * 9.81)
+        np.testing.assert_allclose(ob.wrench.torque, oa.wrench.torque, rtol=1e-12, atol=1e-12)
         b.applied(ob.wrench, anti_windup=False)
         s = plant.step(oa.wrench)
     # (the generalised torque is recomputed from tau_b: equal to round-off)
@@ -173,6 +177,8 @@ def test_compiled_steps_match_a_numpy_transcription_of_the_paper(name, fast, ste
         want = np.concatenate([u, tau_b, f13, f2])
         worst = max(worst, float(np.max(np.abs(got - want) / (np.abs(want) + 1e-3))))
         s = plant.step(out.wrench)
+    print(f"\n{name} fast={fast}: worst relative difference {worst:.1e}, "
+          f"{truncations} truncations")
     assert worst < 1e-9, worst
     assert np.abs(out.rotational.estimate).max() > 1e-3  # the networks have learnt something
     assert truncations >= (5 if name == "aftnc" and fast else 0)

@@ -171,8 +171,10 @@ def test_allocator_rejects_a_path_for_the_model(path: object) -> None:
 
 def test_allocator_still_takes_a_model_or_a_geometry(model: mujoco.MjModel,
                                                      allocator: Allocator) -> None:
+    # The same wrench map (entries of order 1 and the 0.2 m arm; recomputed: to round-off).
     from_geometry = Allocator(rotor_geometry(model))
-    np.testing.assert_array_equal(from_geometry.wrench_matrix, allocator.wrench_matrix)
+    np.testing.assert_allclose(from_geometry.wrench_matrix, allocator.wrench_matrix, rtol=0,
+                               atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------
@@ -240,11 +242,16 @@ def test_allocate_rejects_a_complex_wrench(allocator: Allocator, make) -> None:
 
 
 def test_allocate_real_input_unchanged(allocator: Allocator) -> None:
+    """A list, a tuple or numpy scalars: the same demand, bit for bit (a copy), and the same
+    commands (recomputed: to round-off, 1e-12 rad and rad/s)."""
     a = allocator.allocate(np.array(WRENCH))
     for same in (WRENCH, tuple(WRENCH), [np.float64(v) for v in WRENCH]):
         b = allocator.allocate(same)
-        assert (a.servo.tolist(), a.push.tolist(), a.rotor_speed.tolist()) == (
-            b.servo.tolist(), b.push.tolist(), b.rotor_speed.tolist())
+        assert b.demanded.dtype == np.float64
+        np.testing.assert_array_equal(b.demanded, a.demanded)
+        for name in ("servo", "push", "rotor_speed"):
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-12,
+                                       atol=1e-12, err_msg=name)
     with pytest.raises(ValueError, match=r"^wrench component 2 \(.*\) is nan: not finite$"):
         allocator.allocate([0.0, 0.0, math.nan, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match=r"^wrench must have shape \(6,\)"):

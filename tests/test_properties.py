@@ -32,7 +32,13 @@ FAST = settings(max_examples=150, deadline=None,
 LIMIT_TOL = 1e-9
 
 
-@pytest.fixture(scope="module")
+# Fresh allocators and plant per test (function scope): no solver state is carried from one
+# test to another. The examples of one test share them; every assertion here is a per-answer
+# invariant (finite, within limits; nothing reaches data.ctrl), which holds whatever the
+# solver history.
+
+
+@pytest.fixture()
 def allocator() -> Allocator:
     return Allocator(load_model())
 
@@ -76,7 +82,7 @@ def test_chained_allocations_stay_within_limits(allocator, sequence, failed):
         assert_in_limits(allocator, previous)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def floored() -> Allocator:
     return Allocator(load_model(), lift_floor=32.5)  # about 1.15 m g
 
@@ -133,7 +139,7 @@ def test_quaternion_euler_quaternion_round_trip(q):
     np.testing.assert_allclose(frames.quat_to_rot(back), frames.quat_to_rot(q), atol=1e-9)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def plant() -> MujocoPlant:
     return MujocoPlant()
 

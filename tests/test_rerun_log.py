@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -534,14 +533,17 @@ def test_summarise_bad_paths(tmp_path, anc_rrd):
 # Speed
 
 
-def test_write_20_s_flight_is_fast(mujoco_log, geometry, tmp_path):
+def test_write_20_s_flight(mujoco_log, geometry, tmp_path):
+    """A 20 s flight at 1 kHz with every MuJoCo field: every step is written (its speed is
+    measured by ``python scripts/bench.py --only rerun``)."""
     log = with_mujoco_fields(stretch(mujoco_log, 20001, 0.001))  # 20 s at 1 kHz
     path = tmp_path / "f20.rrd"
-    start = time.perf_counter()
     rl.write_rrd(log, path, geometry=geometry)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 2.0, f"writing 20 001 steps took {elapsed:.2f} s"
-    assert rl.summarise_rrd(path)["rows"]["/plots/attitude/phi"] == 20001
+    summary = rl.summarise_rrd(path)
+    assert summary["steps"] == 20001
+    for entity in rl.TRACKING_SERIES + (rl.ERROR_ETA, rl.ERROR_XI):
+        assert summary["rows"][entity] == 20001, entity
+    assert summary["time_span_s"] == [0.0, pytest.approx(20.0, abs=1e-9)]
 
 
 def test_default_geometry_is_the_package_model(anc_log, geometry, tmp_path):
