@@ -499,24 +499,52 @@ def test_physics_twin_drops_only_visual_elements(any_model: mujoco.MjModel) -> N
     np.testing.assert_array_equal(a.inertia, b.inertia)
 
 
-def test_physics_twin_steps_bit_identically(scene: mujoco.MjModel) -> None:
-    """Bare MuJoCo, a drop onto the floor with the gimbals swinging (contacts on and off)."""
+# The twin against the complete model: two computations (the twin's broad phase sees other
+# geoms), so they agree to round-off, not bit for bit. 1 ulp of qpos, qvel and act at every
+# step moves this drop by at most 3e-15 (m, rad) before its first contact (3e-14 m and
+# 3e-13 m/s after it); TWIN_SAME is over 1e5 times that and far below the drop's integration
+# error (halving the physics step moves it by 2e-4 rad of hinge angle before the contact). After the first contact a
+# contact event may come a step earlier or later (a depth within round-off of 0): that changes
+# the drop about as much as halving the physics step does (5e-3 m of position, 0.014 of the
+# quaternion, 0.018 rad of hinge angle): the TWIN_LANDED bounds are 10 times that.
+TWIN_SAME = 1e-9
+TWIN_LANDED = {"xi": 5e-2, "quat": 0.14, "hinge": 0.18}
+
+
+def test_physics_twin_steps_like_the_complete_model(scene: mujoco.MjModel) -> None:
+    """Bare MuJoCo, a drop onto the floor with the gimbals swinging (contacts on and off): the
+    same states to TWIN_SAME up to the first contact, which comes at the same step (to one
+    step), the rotor states at every step to TWIN_SAME (no contact changes them), and after the
+    first contact the pose and hinge angles within TWIN_LANDED."""
     twin = physics_model(scene)
     runs = []
     for model in (scene, twin):
         data = mujoco.MjData(model)
         data.qpos[2] = -1.1
         data.qvel[:6] = [0.3, -0.2, -1.0, 2.0, -1.5, 0.7]
-        ncon = []
+        ncon, states = [], []
         for k in range(800):
             data.ctrl[4:] = 1.2 * np.sin(0.02 * k + np.arange(8))
             data.ctrl[:4] = 3.0
             mujoco.mj_step(model, data)
             ncon.append(data.ncon)
-        runs.append((data.qpos.copy(), data.qvel.copy(), data.act.copy(), ncon))
-    assert max(runs[0][3]) > 0  # it hit the floor
-    for full, lean in zip(*runs):
-        np.testing.assert_array_equal(np.asarray(lean), np.asarray(full))
+            states.append(np.concatenate([data.qpos, data.qvel, data.act]))
+        runs.append((np.array(ncon), np.array(states)))
+    (ncon_full, full), (ncon_twin, lean) = runs
+    nq, nv = scene.nq, scene.nv
+    first = int(np.argmax(ncon_full > 0))
+    assert ncon_full.max() > 0 and 50 < first < 700  # it hit the floor, after a free fall
+    assert abs(int(np.argmax(ncon_twin > 0)) - first) <= 1
+    clear = first - 1  # steps before any contact in either
+    assert not ncon_twin[:clear].any()
+    np.testing.assert_allclose(lean[:clear], full[:clear], rtol=0,
+                               atol=TWIN_SAME * (1 + np.abs(full[:clear]).max()))
+    act = slice(nq + nv, None)
+    np.testing.assert_allclose(lean[:, act], full[:, act], rtol=0,
+                               atol=TWIN_SAME * (1 + np.abs(full[:, act]).max()))
+    for name, cols in (("xi", slice(0, 3)), ("quat", slice(3, 7)), ("hinge", slice(7, nq))):
+        worst = np.abs(lean[clear:, cols] - full[clear:, cols]).max()
+        assert worst <= TWIN_LANDED[name], (name, worst)
 
 
 def test_physics_twin_only_for_unmodified_models() -> None:

@@ -524,20 +524,31 @@ def test_batched_wrenches_match_achieved_wrench():
 
 
 # --------------------------------------------------------------------------------------------
-# Speed (issue 5): the fast path changes no bit of the trajectory
+# Speed (issue 5): the fast path changes nothing in the trajectory
 
 DATA = Path(__file__).with_name("data")
-# "Identical": on the machine that recorded the reference the fast path is bit-identical (max
-# |difference| 0); this only leaves room for another CPU's last bits in MuJoCo itself (glibc
-# picks its exp, sin, cos by CPU): 1e-12 of each sample's scale, 1 + max |entry| of its row.
-# Per row, because a 1-ulp change of qvel moves a near-zero qacc entry by a few 1e-12 when
-# the same row holds entries of 1e3 (measured: 1e-15 to 1e-13 of the row's largest entry).
-SAME = 1e-12
+# Replays of recorded commands. Round-off of another CPU or library version, modelled as 1 ulp
+# of qpos, qvel and act at every step (`python tests/data/make_plant_reference.py
+# --sensitivity`), moves an airborne replay by at most 7e-13 of each sample's scale (1 + max
+# |entry| of its row: per row, because a change of qvel moves a near-zero qacc entry by a few
+# 1e-13 when the same row holds entries of 1e3). REPLAY is 1000 times that, and still far below
+# the replays' integration error (halving the physics step moves them by 1e-6 to 3e-4 m or
+# rad), so any change of the physics or of its integration shows.
+REPLAY = 1e-9
+# After the first contact of the bouncing landing, a contact event may come a step earlier or
+# later (a penetration within round-off of 0 at some step): that changes the landing about as
+# much as halving the physics step does (which shifts every contact event by up to a step),
+# at most 3e-3 m of position, 8e-3 rad of attitude and 7e-3 rad of hinge angle. 10 times that:
+LANDED_XI = 3e-2  # m
+LANDED_ANGLE = 0.1  # rad
+LANDING_STEPS = 2  # the first contact comes within this many steps of the recorded one
+FLOOR_Z = -1.5  # m, the scene's floor
 NO_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
-def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str) -> None:
-    """|actual - expected| <= SAME (1 + max |expected row|) for every row (sample) of the
+def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str,
+                     tolerance: float = REPLAY) -> None:
+    """|actual - expected| <= tolerance (1 + max |expected row|) for every row (sample) of the
     (N, ...) arrays; the message names the field, the sample and the sizes."""
     assert actual.shape == expected.shape, (field, actual.shape, expected.shape)
     n = expected.shape[0]
@@ -546,8 +557,8 @@ def assert_same_rows(actual: np.ndarray, expected: np.ndarray, field: str) -> No
     scale = 1.0 + np.abs(expected).reshape(n, -1).max(axis=1, initial=0.0)
     err = np.abs(actual - expected).reshape(n, -1).max(axis=1, initial=0.0)
     k = int(np.argmax(err / scale))
-    assert np.all(err <= SAME * scale), (
-        f"{field}: sample {k} differs by {err[k]:.3g}, more than {SAME:g} x {scale[k]:.3g}")
+    assert np.all(err <= tolerance * scale), (
+        f"{field}: sample {k} differs by {err[k]:.3g}, more than {tolerance:g} x {scale[k]:.3g}")
 
 
 @pytest.fixture(scope="module")
@@ -566,22 +577,46 @@ def recorded():
 def test_reproduces_the_recorded_reference(recorded, scenario: str, fast: bool) -> None:
     """Replay of each recorded command sequence (2 s closed-loop AFTNC commands; the same with
     a gust, a failed rotor and a stuck hinge on a strict plant; a bouncing landing; ideal
-    wrenches with 2 physics steps per control step): qpos, qvel, act, ctrl, qacc, xfrc_applied,
-    body_inertia, eta, eta_dot every 20 steps (to SAME of each sample's scale) and ncon,
-    touching_floor() at every step equal the recording, with the physics-only twin and
-    contact gating (fast) and without."""
+    wrenches with 2 physics steps per control step), with the physics-only twin and contact
+    gating (fast) and without. Airborne (the vehicle stays over 1 m above the floor): qpos,
+    qvel, act, ctrl, qacc, xfrc_applied, body_inertia, eta, eta_dot every 20 steps within
+    REPLAY of each sample's scale, and no contact at any step. The landing: the same up to its
+    first contact, which comes within LANDING_STEPS of the recorded one; after it the pose
+    and hinge angles within LANDED_XI and LANDED_ANGLE of the recording, and the rotor, command,
+    inertia and time samples (which no contact changes) within REPLAY."""
     rec, ref = recorded
     plant = rec.make_plant(scenario, physics_only=fast, gate_contacts=fast)
     assert (plant.model.ngeom < plant.render_model.ngeom) == fast
     assert plant.contact_gating == fast
     out = rec.run(scenario, ref["flight_commands"], plant)
+    expected = {field: ref[f"{scenario}/{field}"] for field in rec.FIELDS}
+    touching = ref[f"{scenario}/touching"]
+    if not touching.any():  # airborne throughout, far from the floor: no contact can arise
+        assert expected["qpos"][:, 2].min() > FLOOR_Z + 1.0
+        for field in rec.FIELDS:
+            assert_same_rows(out[field], expected[field], field)
+        assert not out["touching"].any() and not out["ncon"].any()
+        return
+    landing = int(np.argmax(touching))  # the first step (0-based) ending in contact
+    assert out["touching"].any()
+    assert abs(int(np.argmax(out["touching"])) - landing) <= LANDING_STEPS
+    assert not out["ncon"][: landing - LANDING_STEPS].any()
+    step = np.round(expected["t"][:, 0] / plant.dt).astype(int) - 1  # each sample's step
+    before = step < landing - LANDING_STEPS
+    assert before.sum() >= 5
     for field in rec.FIELDS:
-        assert_same_rows(out[field], ref[f"{scenario}/{field}"], field)
-    np.testing.assert_array_equal(out["ncon"], ref[f"{scenario}/ncon"])
-    np.testing.assert_array_equal(out["touching"], ref[f"{scenario}/touching"])
-    if scenario == "floor":  # lands, bounces: contacts come and go
-        assert out["touching"].any() and not out["touching"].all()
-        assert np.any(np.diff(out["touching"].astype(int)) < 0)
+        assert_same_rows(out[field][before], expected[field][before], field)
+    for field in ("act", "ctrl", "inertia", "t"):
+        assert_same_rows(out[field], expected[field], field)
+    after = ~before
+    xi = np.abs(out["qpos"][after, :3] - expected["qpos"][after, :3]).max()
+    d_eta = out["eta"][after] - expected["eta"][after]
+    eta = np.abs((d_eta + np.pi) % (2 * np.pi) - np.pi).max()
+    hinge = np.abs(out["qpos"][after, 7:] - expected["qpos"][after, 7:]).max()
+    assert xi <= LANDED_XI and eta <= LANDED_ANGLE and hinge <= LANDED_ANGLE, (xi, eta, hinge)
+    # It lands, bounces: contacts come and go.
+    assert not out["touching"].all()
+    assert np.any(np.diff(out["touching"].astype(int)) < 0)
 
 
 def test_fast_path_is_in_use() -> None:
@@ -624,15 +659,43 @@ def test_contact_gating_is_conservative() -> None:
         counts["on" if on else "off"] += 1
         if full.ncon:
             assert on
-            assert plant.data.ncon == full.ncon
             counts["touching"] += 1
-        assert plant.touching_floor() == (full.ncon > 0)
+        # The same contacts (by geom names, point and depth), but for contacts at a depth
+        # within CONTACT_CLEAR of 0, which round-off may make or not in either model.
+        mine = contacts(plant.model, plant.data)
+        theirs = contacts(plant.render_model, full)
+        for ours, other in ((mine, theirs), (theirs, mine)):
+            for key, (pos, dist) in ours.items():
+                if abs(dist) <= CONTACT_CLEAR:
+                    continue
+                assert key in other, key
+                np.testing.assert_allclose(other[key][0], pos, atol=CONTACT_CLEAR)
+                assert other[key][1] == pytest.approx(dist, abs=CONTACT_CLEAR)
+        if all(abs(dist) > CONTACT_CLEAR for _, dist in theirs.values()):
+            assert plant.touching_floor() == (full.ncon > 0)
     assert min(counts.values()) > 40  # each case sampled
+
+
+CONTACT_CLEAR = 1e-9  # m: far above round-off of positions of order 1 m (1e-15 m)
+
+
+def contacts(model: mujoco.MjModel, data: mujoco.MjData) -> dict:
+    """{(geom name, geom name, index among that pair's contacts): (point, depth)} of the
+    contacts in ``data``, pairs in a fixed order and each pair's contacts sorted by point."""
+    pairs: dict[tuple[str, str], list] = {}
+    for c in data.contact[: data.ncon]:
+        key = tuple(sorted(model.geom(g).name for g in c.geom))
+        pairs.setdefault(key, []).append((tuple(np.round(c.pos, 6)), c.pos.copy(), c.dist))
+    return {(*key, k): (pos, dist) for key, items in pairs.items()
+            for k, (_, pos, dist) in enumerate(sorted(items, key=lambda item: item[0]))}
 
 
 def test_floor_flight_ends_at_the_same_time() -> None:
     """A closed loop (ANC through the allocator, rotors 1 and 2 failing at 0.05 s) that ends on
-    the floor: the same exit and the same logged flight with and without the fast path."""
+    the floor: the same exit, within a control step (the legs reach the floor at about 4 mm a
+    step; round-off moves them by 1e-15 m), and the same logged flight to REPLAY of each
+    series' scale with and without the fast path (a 1e-15 m change of the start moves this
+    flight by 1e-15 of its scale: the closed loop does not amplify round-off)."""
     from tiltquad.allocation import Allocator
     from tiltquad.control import make_controller
     from tiltquad.faults import FaultSchedule, RotorFailure
@@ -647,12 +710,16 @@ def test_floor_flight_ends_at_the_same_time() -> None:
                              faults=faults))
     fast, full = logs
     assert fast.status == full.status == "floor"
-    assert fast.message == full.message
-    assert 0.5 < fast.duration_s == full.duration_s < 1.0
+    for log in logs:
+        assert log.message.startswith("the vehicle touched the floor at t = ")
+        assert 0.5 < log.duration_s < 1.0
+    assert abs(fast.duration_s - full.duration_s) <= 1e-3 + 1e-12
+    n = min(fast.t.size, full.t.size)
     for name in ("xi", "eta", "eta_dot", "xi_dot", "quat", "servo", "push", "thrust", "force",
                  "torque"):
-        np.testing.assert_allclose(getattr(fast, name), getattr(full, name), rtol=SAME,
-                                   atol=SAME, err_msg=name)
+        a, b = getattr(fast, name)[:n], getattr(full, name)[:n]
+        scale = 1.0 + np.abs(b).max()
+        np.testing.assert_allclose(a, b, rtol=0, atol=REPLAY * scale, err_msg=name)
 
 
 def test_render_data_is_the_complete_model_at_the_plant_state() -> None:

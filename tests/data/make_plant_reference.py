@@ -7,6 +7,13 @@ script records the *current* plant: only do that on purpose, after a deliberate 
 physics, and say so in the commit.
 
     PYTHONPATH=. python tests/data/make_plant_reference.py
+    PYTHONPATH=. python tests/data/make_plant_reference.py --sensitivity
+
+The second records nothing: it prints, per scenario, what the test's tolerances are derived
+from: how far the replay moves when qpos, qvel and act are nudged by 1 ulp (random signs) before
+every step (round-off of another CPU or library version, amplified by the flight), and how far
+it moves when the physics step is halved (the integration error; after the first contact of
+``floor`` also what a contact event shifted by a step does).
 
 Scenarios (``SCENARIOS``), each replayed open loop by the test from the commands below:
 
@@ -127,6 +134,63 @@ def run(name: str, flight: np.ndarray, plant: MujocoPlant | None = None) -> dict
     return out
 
 
+def relative_rows(actual: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Per sample (row): max |actual - expected| / (1 + max |expected|), shape (N,)."""
+    n = expected.shape[0]
+    scale = 1.0 + np.abs(expected).reshape(n, -1).max(axis=1, initial=0.0)
+    return np.abs(actual - expected).reshape(n, -1).max(axis=1, initial=0.0) / scale
+
+
+def nudged(plant: MujocoPlant, seed: int) -> MujocoPlant:
+    """``plant`` whose qpos, qvel and act move by 1 ulp (random signs) before every step."""
+    rng = np.random.default_rng(seed)
+    step = plant.step
+
+    def nudged_step(command):
+        for values in (plant.data.qpos, plant.data.qvel, plant.data.act):
+            values[:] = np.nextafter(values, rng.choice([-np.inf, np.inf], size=values.shape))
+        return step(command)
+
+    plant.step = nudged_step
+    return plant
+
+
+def half_step_plant(name: str) -> MujocoPlant:
+    """The plant of scenario ``name`` with half its physics step (two per control step)."""
+    from tiltquad.model import load_model
+
+    model = load_model(scene=True, massless_tilt=name == "wrench")
+    model.opt.timestep /= 2
+    if name == "wrench":
+        return MujocoPlant(model, uncertainty=Uncertainty(), dt=2e-3)
+    options = {"faults": {"strict": True},
+               "floor": {"xi0": np.array([0.1, -0.2, -1.05]),
+                         "eta0": np.array([0.5, -0.3, 0.2])}}.get(name, {})
+    return MujocoPlant(model, dt=1e-3, **options)
+
+
+def sensitivity(flight: np.ndarray) -> None:
+    """Print the 1-ulp and half-step effects of every scenario (module docstring)."""
+    for name in SCENARIOS:
+        base = run(name, flight)
+        touching = base["touching"]
+        first = int(np.argmax(touching)) if touching.any() else len(touching)
+        before = (np.arange(len(base["t"])) + 1) * EVERY <= first
+        ulp = max(relative_rows(run(name, flight, nudged(make_plant(name), seed))[f],
+                                base[f]).max() for seed in range(3) for f in FIELDS)
+        half = run(name, flight, half_step_plant(name))
+        eta = np.abs(half["eta"] - base["eta"]).max(axis=1)
+        xi = np.abs(half["qpos"][:, :3] - base["qpos"][:, :3]).max(axis=1)
+        hinge = np.abs(half["qpos"][:, 7:] - base["qpos"][:, 7:]).max(axis=1)
+        line = (f"{name}: 1 ulp per step moves a sample by <= {ulp:.1e} of its scale; half "
+                f"step: |d xi| {xi[before].max():.1e} m, |d eta| {eta[before].max():.1e} rad, "
+                f"|d hinge| {hinge[before].max():.1e} rad")
+        if not before.all():
+            line += (f" before the first contact (step {first}), after it {xi[~before].max():.1e}"
+                     f" m, {eta[~before].max():.1e} rad, {hinge[~before].max():.1e} rad")
+        print(line)
+
+
 def record_flight_commands() -> np.ndarray:
     from tiltquad.allocation import Allocator
     from tiltquad.control import make_controller
@@ -160,4 +224,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if sys.argv[1:] == ["--sensitivity"]:
+        sensitivity(np.load(PATH)["flight_commands"])
+    else:
+        main()
