@@ -405,7 +405,9 @@ def test_margin_certifies_a_ball_of_attainable_wrenches(model: mujoco.MjModel,
             dw = rng.normal(size=6)
             per_rotor = np.linalg.norm((pinv @ dw).reshape(4, 3), axis=1) / allocator.thrust_max
             moved = wrench + 0.999 * answer.margin / per_rotor.max() * dw
-            assert max_min_slack(allocator, moved) >= -ORACLE_BAND
+            # The 0.999 leaves >= 2e-5 N of slack in theory; 1e-6 N is the oracle's accuracy
+            # with room (round-off moves the slack by ~1e-14 N).
+            assert max_min_slack(allocator, moved) >= -1e-6
         tested += 1
     assert tested >= 50
 

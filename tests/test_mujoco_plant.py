@@ -40,8 +40,10 @@ TIGHT_XI = 1e-4  # m
 CROSS_CHECK_S = 2.0
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def massless_scene() -> mujoco.MjModel:
+    """A fresh model per test: a plant given a model owns it (it writes the core's
+    body_inertia, and a later plant would take that as nominal)."""
     return load_model(massless_tilt=True, scene=True)
 
 
