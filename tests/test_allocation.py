@@ -1000,10 +1000,11 @@ def test_rate_step_keeps_answers_within_reach(model: mujoco.MjModel) -> None:
     assert np.abs(np.diff([a.thrust for a in free], axis=0)).max() < 0.5 * THRUST_RATE * 1e-3
     assert all(a.stage == "pinv" for a in rated)
     assert all(a.feasible for a in rated)
-    for field in ("f", "achieved", "thrust"):  # thrust above 5 N throughout: angles too
+    for field in ("f", "achieved", "thrust"):
         np.testing.assert_allclose(np.array([getattr(a, field) for a in rated]),
                                    np.array([getattr(a, field) for a in free]), rtol=0,
                                    atol=SAME_F, err_msg=field)
+    # Every rotor above IDLE_FRACTION T_max throughout: every angle is compared too.
     assert min(a.thrust.min() for a in free) > IDLE_FRACTION * 20.0
     np.testing.assert_allclose(_angles(rated), _angles(free), rtol=0, atol=SAME_ANGLE)
 
