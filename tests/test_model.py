@@ -503,10 +503,11 @@ def test_physics_twin_drops_only_visual_elements(any_model: mujoco.MjModel) -> N
 # geoms), so they agree to round-off, not bit for bit. 1 ulp of qpos, qvel and act at every
 # step moves this drop by at most 3e-15 (m, rad) before its first contact (3e-14 m and
 # 3e-13 m/s after it); TWIN_SAME is over 1e5 times that and far below the drop's integration
-# error (halving the physics step moves it by 2e-4 rad of hinge angle before the contact). After the first contact a
-# contact event may come a step earlier or later (a depth within round-off of 0): that changes
-# the drop about as much as halving the physics step does (5e-3 m of position, 0.014 of the
-# quaternion, 0.018 rad of hinge angle): the TWIN_LANDED bounds are 10 times that.
+# error (halving the physics step moves it by 2e-4 rad of hinge angle before the contact).
+# After the first contact a contact event may come a step earlier or later (a depth within
+# round-off of 0): that changes the drop about as much as halving the physics step does
+# (5e-3 m of position, 0.014 of the quaternion, 0.018 rad of hinge angle): the TWIN_LANDED
+# bounds are 10 times that.
 TWIN_SAME = 1e-9
 TWIN_LANDED = {"xi": 5e-2, "quat": 0.14, "hinge": 0.18}
 
