@@ -671,8 +671,8 @@ def test_contact_gating_is_conservative() -> None:
                 if abs(dist) <= CONTACT_CLEAR:
                     continue
                 assert key in other, key
-                np.testing.assert_allclose(other[key][0], pos, atol=CONTACT_CLEAR)
-                assert other[key][1] == pytest.approx(dist, abs=CONTACT_CLEAR)
+                assert np.abs(other[key][0] - pos).max() <= CONTACT_CLEAR, (key, pos)
+                assert abs(other[key][1] - dist) <= CONTACT_CLEAR, (key, dist)
         if all(abs(dist) > CONTACT_CLEAR for _, dist in theirs.values()):
             assert plant.touching_floor() == (full.ncon > 0)
     assert min(counts.values()) > 40  # each case sampled
@@ -685,9 +685,14 @@ def contacts(model: mujoco.MjModel, data: mujoco.MjData) -> dict:
     """{(geom name, geom name, index among that pair's contacts): (point, depth)} of the
     contacts in ``data``, pairs in a fixed order and each pair's contacts sorted by point."""
     pairs: dict[tuple[str, str], list] = {}
-    for c in data.contact[: data.ncon]:
-        key = tuple(sorted(model.geom(g).name for g in c.geom))
-        pairs.setdefault(key, []).append((tuple(np.round(c.pos, 6)), c.pos.copy(), c.dist))
+    if not data.ncon:
+        return {}
+    found = data.contact
+    for geoms, pos, dist in zip(found.geom.tolist(), found.pos.copy(), found.dist.tolist(),
+                                strict=True):
+        key = tuple(sorted(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                           for g in geoms))
+        pairs.setdefault(key, []).append((tuple(np.round(pos, 6)), pos, dist))
     return {(*key, k): (pos, dist) for key, items in pairs.items()
             for k, (_, pos, dist) in enumerate(sorted(items, key=lambda item: item[0]))}
 
