@@ -1,16 +1,15 @@
 """tiltquad benchmarks: medians and ratios measured in one run, on this machine.
 
-    python scripts/bench.py [--only paper,estimator,mujoco,integrator,allocation,rerun]
+    python scripts/bench.py [--only flights,estimator,integrator,allocation,rerun]
                             [--duration 20]
 
-* paper: wall time of the paper's 20 s flight on the paper plant, AFTNC and ANC (m1 = 512,
-  m2 = 125), with the per-step cost of the controller and the plant.
+* flights: the 20 s MuJoCo flights through the allocator (AFTNC, ANC, the Python PD
+  controller of examples/, a built-in and a user-written figure-eight, AFTNC with sensor noise)
+  beside the bare physics floor of the same model (as many mj_step calls of the plant's model
+  in a plain loop) and their ratio; the paper-plant flights; the loop one step per call
+  against many.
 * estimator: per-step cost of the rotational estimation scheme (P1 is 1536 x 1536), fast
   (low-rank) against dense, replaying the same recorded inputs from a real flight.
-* mujoco: the 20 s flight in MuJoCo through the allocator, AFTNC and ANC, including writing
-  the Rerun log, with the compiled flight chunks (the default) and with every step in Python;
-  the per-step cost inside the chunks; the per-step split of controller, allocation and plant
-  called one by one from Python.
 * integrator: the MuJoCo flights with the model's RK4 and with MuJoCo's implicitfast
   integrator: wall time and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
@@ -36,38 +35,7 @@ from tiltquad.estimation import DenseScheme, LowRankScheme
 from tiltquad.model import load_model, vehicle_params
 from tiltquad.plants import PaperPlant
 from tiltquad.sim import simulate
-from tiltquad.state import Wrench
-from tiltquad.trajectories import PAPER_REFERENCE
-
-
-def bench_paper(duration: float) -> None:
-    params = vehicle_params(load_model())
-    print(f"== paper plant, {duration:g} s flight (wall time, one run each; 'python': every "
-          "step in Python, compiled=False) ==")
-    for name in ("aftnc", "anc"):
-        walls = {}
-        for compiled in (True, False):
-            log = simulate(PaperPlant(params), make_controller(name, params), duration,
-                           compiled=compiled)
-            walls[compiled] = log.wall_s
-            print(f"{name:6s} {'chunks' if compiled else 'python':6s} wall {log.wall_s:6.2f} s"
-                  f"   {duration / log.wall_s:5.2f}x real time   "
-                  f"{log.wall_s / (log.t.size) * 1e6:6.0f} us/step   status {log.status}")
-        print(f"{name:6s} python / chunks: {walls[False] / walls[True]:.2f}x")
-    # Per-step split: controller and plant, median over a 2 s flight.
-    plant, ctrl = PaperPlant(params), make_controller("aftnc", params)
-    s = plant.state
-    tc, tp = [], []
-    with threadpool_limits(1):
-        for _ in range(2000):
-            t0 = time.perf_counter_ns()
-            out = ctrl.update(s, PAPER_REFERENCE)
-            t1 = time.perf_counter_ns()
-            s = plant.step(out.wrench)
-            tc.append(t1 - t0)
-            tp.append(time.perf_counter_ns() - t1)
-    print(f"AFTNC controller median {statistics.median(tc) / 1e3:6.1f} us/step, "
-          f"paper plant (RK4) median {statistics.median(tp) / 1e3:6.1f} us/step")
+from tiltquad.references import PAPER_REFERENCE
 
 
 def _recorded_inputs(steps: int):
@@ -112,86 +80,123 @@ def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
     print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x")
 
 
-def _chunk_timer():
-    """Wrap tiltquad._flight.fly_chunk to total its time and the steps it flew; returns the
-    totals dict (cleared by the caller) and a function that removes the wrapper."""
-    from tiltquad import _flight
+def physics_floor(plant, steps: int, repeats: int = 3) -> float:
+    """The bare physics floor of a MuJoCo flight of ``steps`` control steps: as many
+    ``mujoco.mj_step`` calls of the plant's own model (the physics-only twin, contacts as the
+    model has them) in a plain Python loop, from the hover state; median wall time, s."""
+    import mujoco
 
-    inner, totals = _flight.fly_chunk, {"ns": 0, "steps": 0}
+    m = plant.model
+    d = mujoco.MjData(m)
+    flags = m.opt.disableflags
+    m.opt.disableflags = flags & ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    n = steps * plant.n_substeps
+    walls = []
+    try:
+        for _ in range(repeats):
+            mujoco.mj_resetDataKeyframe(m, d, 0) if m.nkey else mujoco.mj_resetData(m, d)
+            step = mujoco.mj_step
+            t0 = time.perf_counter()
+            for _ in range(n):
+                step(m, d)
+            walls.append(time.perf_counter() - t0)
+    finally:
+        m.opt.disableflags = flags
+    return statistics.median(walls)
 
-    def timed(k0, kend, *args):
-        t0 = time.perf_counter_ns()
-        value = inner(k0, kend, *args)
-        totals["ns"] += time.perf_counter_ns() - t0
-        totals["steps"] += int(args[-1][1]) - k0
-        return value
 
-    _flight.fly_chunk = timed
-    return totals, lambda: setattr(_flight, "fly_chunk", inner)
+def _flight(plant_of, controller_of, duration, repeats, **kw):
+    """Median (wall_s, log) of ``repeats`` flights (a new plant and controller each)."""
+    runs = []
+    for _ in range(repeats):
+        plant = plant_of()
+        extra = kw(plant) if callable(kw) else kw
+        log = simulate(plant, controller_of(plant), duration, **extra)
+        runs.append((log.wall_s, log, plant))
+    runs.sort(key=lambda r: r[0])
+    return runs[len(runs) // 2]
 
 
-def bench_mujoco(duration: float, repeats: int = 3) -> None:
-    import tempfile
+def bench_flights(duration: float, repeats: int = 3) -> None:
+    """Every flight beside the bare physics floor of the same model (module docstring)."""
+    import sys
     from pathlib import Path
 
     from tiltquad.allocation import Allocator
-    from tiltquad.mujoco_plant import ActuatorCommand, MujocoPlant
-    from tiltquad.rerun_log import write_rrd
+    from tiltquad.faults import FaultSchedule, SensorNoise
+    from tiltquad.plants import MujocoPlant
+    from tiltquad.references import Figure8
 
-    print(f"== MuJoCo plant through the allocator, {duration:g} s flight, with the Rerun log "
-          f"(median of {repeats} runs; 'python': every step in Python, compiled=False) ==")
-    plant = MujocoPlant()
-    allocator = Allocator(plant.model)
-    totals, unwrap = _chunk_timer()
-    with tempfile.TemporaryDirectory() as tmp:
-        for name in ("aftnc", "anc"):
-            walls = {}
-            for compiled in (True, False):
-                runs = []
-                for _ in range(repeats if compiled else 1):
-                    totals.update(ns=0, steps=0)
-                    start = time.perf_counter()
-                    log = simulate(plant, make_controller(name, plant.params), duration,
-                                   allocator=allocator, plant_name="mujoco", compiled=compiled)
-                    write_rrd(log, Path(tmp) / f"{name}.rrd", geometry=plant.geometry)
-                    runs.append((time.perf_counter() - start, log.wall_s, dict(totals)))
-                wall, flight, chunk = sorted(runs)[len(runs) // 2]
-                walls[compiled] = wall
-                label = "chunks" if compiled else "python"
-                print(f"{name:6s} {label:6s} wall {wall:6.2f} s   "
-                      f"{log.duration_s / wall:5.2f}x real time (flight {flight:.2f} s + log "
-                      f"{wall - flight:.2f} s)   status {log.status}")
-                if compiled and chunk["steps"]:
-                    print(f"{'':13s} {chunk['steps']} of {log.t.size} steps in chunks, "
-                          f"{chunk['ns'] / chunk['steps'] / 1e3:.1f} us/step there; the other "
-                          f"{log.t.size - chunk['steps']} in Python: "
-                          f"{flight - chunk['ns'] / 1e9:.2f} s")
-            print(f"{name:6s} python / chunks: {walls[False] / walls[True]:.2f}x")
-    unwrap()
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    from pd_controller import PD
+
+    steps = int(round(duration / 1e-3))
+    floor = physics_floor(MujocoPlant(), steps, repeats)
+    print(f"== {duration:g} s flights (median of {repeats}), beside the bare physics floor: "
+          f"{steps} control steps = {steps} mj_step calls of the plant's model in a plain loop: "
+          f"{floor:.3f} s ({floor / steps * 1e6:.1f} us a step) ==")
+
+    def through_allocator(**extra):
+        return lambda plant: dict(allocator=Allocator(plant.model), **extra)
+
+    cases = [
+        ("AFTNC, paper reference", lambda p: make_controller("aftnc", p.params), {}),
+        ("ANC, paper reference", lambda p: make_controller("anc", p.params), {}),
+        ("PD (Python, examples/), figure-eight", lambda p: PD(p.params),
+         {"reference": Figure8()}),
+        ("ANC, figure-eight (built-in)", lambda p: make_controller("anc", p.params),
+         {"reference": Figure8()}),
+        ("ANC, figure-eight (user class)", lambda p: make_controller("anc", p.params),
+         {"reference": _user_figure8()}),
+        ("AFTNC, sensor noise 0.002, 0.005", lambda p: make_controller("aftnc", p.params),
+         {"faults": FaultSchedule((SensorNoise(eta=0.002, xi=0.005),))}),
+    ]
+    walls = {}
+    for label, controller_of, extra in cases:
+        wall, log, _ = _flight(MujocoPlant, controller_of, duration, repeats,
+                               kw=through_allocator(**extra))
+        walls[label] = wall
+        sat = log.stats.get("saturated_steps", 0)
+        print(f"{label:40s} wall {wall:6.2f} s  {duration / wall:6.1f}x real time  "
+              f"{wall / floor:5.2f}x the floor  ({sat} saturated steps, {log.status})")
+    ratio = walls["ANC, figure-eight (user class)"] / walls["ANC, figure-eight (built-in)"]
+    print(f"a user's figure-eight / the built-in: {ratio:.3f}x")
+    print(f"with sensor noise / without: "
+          f"{walls['AFTNC, sensor noise 0.002, 0.005'] / walls['AFTNC, paper reference']:.3f}x")
+    params = vehicle_params(load_model())
     for name in ("aftnc", "anc"):
-        ctrl = make_controller(name, plant.params)
-        s, previous = plant.reset(), None
-        tc, ta, tp = [], [], []
-        with threadpool_limits(1):
-            for _ in range(6000):
-                t0 = time.perf_counter_ns()
-                out = ctrl.update(s, PAPER_REFERENCE)
-                t1 = time.perf_counter_ns()
-                previous = allocator.allocate(out.wrench.as_vector(), previous)
-                if not previous.feasible:  # as simulate() does
-                    ctrl.applied(Wrench(previous.achieved[:3], previous.achieved[3:]))
-                cmd = ActuatorCommand(previous.servo, previous.push, previous.rotor_speed)
-                t2 = time.perf_counter_ns()
-                s = plant.step(cmd)
-                tc.append(t1 - t0)
-                ta.append(t2 - t1)
-                tp.append(time.perf_counter_ns() - t2)
-        # Medians over t >= 3 s, past the saturated start of the paper scenario.
-        tc, ta, tp = tc[3000:], ta[3000:], tp[3000:]
-        print(f"{name:6s} called one by one from Python, per step (t = 3-6 s), median: controller "
-              f"{statistics.median(tc) / 1e3:6.1f} us, allocation + command "
-              f"{statistics.median(ta) / 1e3:5.1f} us, MuJoCo plant "
-              f"{statistics.median(tp) / 1e3:5.1f} us")
+        wall, log, _ = _flight(lambda: PaperPlant(params), lambda p: make_controller(name, params),
+                               duration, repeats, kw={})
+        print(f"{name.upper() + ', the paper plant':40s} wall {wall:6.2f} s  "
+              f"{duration / wall:6.1f}x real time  ({log.t.size / wall / 1e3:.0f} k steps/s)")
+    for name in ("aftnc", "anc"):
+        one, _, _ = _flight(MujocoPlant, lambda p: make_controller(name, p.params), 2.0, 1,
+                            kw=through_allocator(compiled=False))
+        many, _, _ = _flight(MujocoPlant, lambda p: make_controller(name, p.params), 2.0, 1,
+                             kw=through_allocator())
+        print(f"{name.upper()}, 2 s, the loop one step per call (compiled=False) / many: "
+              f"{one / many:.2f}x")
+
+
+def _user_figure8():
+    """The figure-eight as a user writes it (numpy functions of t), as tests/test_loop.py."""
+    import math
+
+    from tiltquad.references import RefSample, ReferenceSample
+
+    class UserFigure8:
+        def __call__(self, t):
+            t = np.asarray(t, dtype=float)
+            w = 2.0 * math.pi / 10.0
+            zero = np.zeros_like(t)
+            pos = np.stack([np.sin(w * t), 0.5 * np.sin(2 * w * t), zero], axis=-1)
+            vel = np.stack([w * np.cos(w * t), w * np.cos(2 * w * t), zero], axis=-1)
+            acc = np.stack([-w * w * np.sin(w * t), -2 * w * w * np.sin(2 * w * t), zero],
+                           axis=-1)
+            level = np.zeros(t.shape + (3,))
+            return ReferenceSample(RefSample(level, level, level), RefSample(pos, vel, acc))
+
+    return UserFigure8()
 
 
 def bench_integrator(duration: float) -> None:
@@ -203,7 +208,7 @@ def bench_integrator(duration: float) -> None:
     import mujoco
 
     from tiltquad.allocation import Allocator
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.rerun_log import write_rrd
 
     print(f"== MuJoCo integrator, {duration:g} s flight with the Rerun log: RK4 (the model's) "
@@ -252,7 +257,7 @@ def bench_rerun(duration: float, repeats: int = 3) -> None:
     from pathlib import Path
 
     from tiltquad.allocation import Allocator
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.rerun_log import write_rrd
 
     plant = MujocoPlant()
@@ -275,16 +280,14 @@ def bench_rerun(duration: float, repeats: int = 3) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="paper,estimator,mujoco,integrator,allocation,rerun")
+    parser.add_argument("--only", default="flights,estimator,integrator,allocation,rerun")
     parser.add_argument("--duration", type=float, default=20.0)
     args = parser.parse_args()
     parts = set(args.only.split(","))
-    if "paper" in parts:
-        bench_paper(args.duration)
+    if "flights" in parts:
+        bench_flights(args.duration)
     if "estimator" in parts:
         bench_estimator()
-    if "mujoco" in parts:
-        bench_mujoco(args.duration)
     if "integrator" in parts:
         bench_integrator(args.duration)
     if "allocation" in parts:

@@ -36,7 +36,7 @@ from threadpoolctl import threadpool_limits
 
 from tiltquad.allocation import Allocator, paper_reference_wrenches
 from tiltquad.model import load_model, vehicle_params
-from tiltquad.trajectories import Cosine, Reference
+from tiltquad.references import Cosine, Combined
 
 TARGET_FAST_US = 30.0  # median, docs/allocation.md
 TARGET_QP_US = 150.0
@@ -77,7 +77,7 @@ def run(calls: int = 20000, seed: int = 0) -> dict[str, dict[str, float]]:
     times = np.arange(0.0, 20.0, 1e-3)
     paper = paper_reference_wrenches(model, times)
     # The same reference twice as fast (omega = 2 rad/s): it saturates about half the time.
-    fast_reference = Reference(
+    fast_reference = Combined(
         Cosine(omega=(2.0, 2.0, 2.0), phase=(-1.0, 0.0, 0.0), offset=(0.0, 0.0, 0.5)),
         Cosine(omega=(2.0, 2.0, 2.0), phase=(-0.8, 0.0, 0.0), offset=(0.0, 0.0, 0.3)),
     )

@@ -107,7 +107,7 @@ def bare_mj_step(model: mujoco.MjModel, contacts: bool, steps: int = 2000) -> fl
 
 def flights(modules: dict, seconds: float) -> None:
     """Wall time of the closed loop (simulate) on each plant, ANC and AFTNC. simulate builds
-    its commands with tiltquad.mujoco_plant's classes: swapped for the baseline's while it
+    its commands with tiltquad.plants.mujoco's classes: swapped for the baseline's while it
     flies."""
     from tiltquad import mujoco_plant
     from tiltquad.allocation import Allocator

@@ -31,7 +31,7 @@ import test_allocation as T  # noqa: E402  (the test's own criteria)
 from tiltquad.allocation import Allocator  # noqa: E402
 from tiltquad.control import make_controller  # noqa: E402
 from tiltquad.model import load_model, rotor_geometry  # noqa: E402
-from tiltquad.mujoco_plant import MujocoPlant  # noqa: E402
+from tiltquad.plants import MujocoPlant  # noqa: E402
 from tiltquad.sim import simulate  # noqa: E402
 
 

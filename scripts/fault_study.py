@@ -42,12 +42,12 @@ WINDOWS = ((12.0, 20.0), (10.0, 20.0))
 def reference(name: str):
     """'paper': Sect. 4's 6-DOF reference; 'track': the gentle hover-and-track reference of
     scripts/long_run.py; 'hover': hold the origin, level."""
-    from tiltquad.trajectories import PAPER_REFERENCE, Constant, Reference
+    from tiltquad.references import PAPER_REFERENCE, Constant, Combined
 
     if name == "paper":
         return PAPER_REFERENCE
     if name == "hover":
-        return Reference(Constant(), Constant())
+        return Combined(Constant(), Constant())
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from long_run import hover_and_track
 
@@ -63,7 +63,7 @@ def fly_one(controller: str, rotor: int | None, fail_time: float, duration: floa
     from tiltquad.allocation import Allocator
     from tiltquad.control import make_controller
     from tiltquad.faults import FaultSchedule, RotorFailure
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.sim import simulate
 
     plant = MujocoPlant(scene=floor)

@@ -38,9 +38,9 @@ HOVER_AND_TRACK = {
 
 def hover_and_track():
     """The hover-and-track reference of the module docstring (`tiltquad.trajectories`)."""
-    from tiltquad.trajectories import Cosine, Reference
+    from tiltquad.references import Cosine, Combined
 
-    return Reference(Cosine(**HOVER_AND_TRACK["attitude"]), Cosine(**HOVER_AND_TRACK["position"]))
+    return Combined(Cosine(**HOVER_AND_TRACK["attitude"]), Cosine(**HOVER_AND_TRACK["position"]))
 
 
 def _rss_mb() -> float:
@@ -53,7 +53,7 @@ def one_flight(duration: float, controller: str, window: float | None) -> dict[s
     """Fly once in this process; returns wall time, peak and sampled RSS and the stats."""
     from tiltquad.allocation import Allocator
     from tiltquad.control import make_controller
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.sim import simulate
 
     reference = hover_and_track()

@@ -5,7 +5,7 @@ import argparse
 
 from tiltquad.allocation import Allocator
 from tiltquad.control import make_controller
-from tiltquad.mujoco_plant import MujocoPlant
+from tiltquad.plants import MujocoPlant
 from tiltquad.plots import flight_figure
 from tiltquad.sim import simulate
 

@@ -34,7 +34,7 @@ from tiltquad.allocation import (
 from tiltquad.model import rotor_geometry, thrust_vectors_from_angles, vehicle_params
 from tiltquad.plants import PaperPlant
 from tiltquad.state import Wrench
-from tiltquad.trajectories import PAPER_REFERENCE
+from tiltquad.references import PAPER_REFERENCE
 from tiltquad.uncertainty import Uncertainty
 
 FORWARD_RTOL = 1e-6  # forward consistency, relative
@@ -797,7 +797,7 @@ class _Recorder:
 
 def _fly(allocator: Allocator, duration: float) -> tuple[object, _Recorder]:
     from tiltquad.control import make_controller
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.sim import simulate
 
     plant = MujocoPlant()
@@ -1448,7 +1448,7 @@ def test_simulate_passes_the_up_axis_and_the_floor_shows_in_the_log(
     paper flight the floor is active in saturated answers and named in the log's events."""
     from tiltquad.control import make_controller
     from tiltquad.faults import FaultSchedule, RotorFailure
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.sim import simulate
 
     plant = MujocoPlant()

@@ -13,7 +13,7 @@ from tiltquad.control import (
 )
 from tiltquad.plants import PaperPlant
 from tiltquad.state import State, VehicleParams
-from tiltquad.trajectories import PAPER_REFERENCE, Constant, Reference
+from tiltquad.references import PAPER_REFERENCE, Constant, Combined
 from tiltquad.uncertainty import Uncertainty
 
 PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))
@@ -45,7 +45,7 @@ def test_bad_gains_are_rejected_with_their_name(field, value, match):
 @pytest.mark.parametrize("name", ["aftnc", "anc"])
 def test_at_rest_on_the_reference_the_output_is_hover(name):
     ctrl = make_controller(name, PARAMS)
-    ref = Reference(attitude=Constant((0.0, 0.0, 0.0)), position=Constant((0.0, 0.0, 0.0)))
+    ref = Combined(attitude=Constant((0.0, 0.0, 0.0)), position=Constant((0.0, 0.0, 0.0)))
     z = np.zeros(3)
     out = ctrl.update(State(0.0, z, z, z, z, z), ref)
     np.testing.assert_allclose(out.wrench.force, [0, 0, PARAMS.mass * 9.81], rtol=1e-12)

@@ -10,7 +10,7 @@ from tiltquad.control import make_controller
 from tiltquad.estimation import DenseScheme, FirstOrderFilter, LowRankScheme
 from tiltquad.plants import PaperPlant
 from tiltquad.state import VehicleParams
-from tiltquad.trajectories import PAPER_REFERENCE
+from tiltquad.references import PAPER_REFERENCE
 
 PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))
 

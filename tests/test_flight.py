@@ -13,7 +13,7 @@ from tiltquad.allocation import Allocator
 from tiltquad.cli import main
 from tiltquad.control import make_controller
 from tiltquad.metrics import flight_metrics
-from tiltquad.mujoco_plant import MujocoPlant
+from tiltquad.plants import MujocoPlant
 from tiltquad.rerun_log import read_series, summarise_rrd
 from tiltquad.sim import simulate
 

@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
-import tiltquad.mujoco_plant as mujoco_plant_module
+import tiltquad.plants.mujoco as mujoco_plant_module
 from tiltquad.allocation import Allocator, check_trajectory
 from tiltquad.control import make_controller
 from tiltquad.model import MODEL_DIR, load_model, rotor_geometry, vehicle_params
-from tiltquad.mujoco_plant import MujocoPlant
+from tiltquad.plants import MujocoPlant
 from tiltquad.plants import PaperPlant
 
 PARAMS = vehicle_params(load_model())  # from the compiled model, the one source of truth
@@ -272,7 +272,7 @@ def test_check_trajectory_rejects_complex_input(allocator: Allocator) -> None:
 @pytest.mark.parametrize("make", [np.array, list], ids=["ndarray", "list"])
 def test_actuator_command_rejects_complex_values(field: str, make) -> None:
     """np.array(x, dtype=float) would drop the imaginary part: refused, naming the field."""
-    from tiltquad.mujoco_plant import ActuatorCommand
+    from tiltquad.plants import ActuatorCommand
 
     values = {"servo": [0.1, 0, 0, 0], "push": [0.0] * 4, "rotor_speed": [500.0] * 4}
     values[field] = make([values[field][0] + 1j] + list(values[field][1:]))

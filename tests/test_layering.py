@@ -9,7 +9,7 @@ def test_controllers_estimator_and_paper_plant_do_not_import_mujoco():
     code = (
         "import sys\n"
         "import tiltquad.control, tiltquad.estimation, tiltquad.plants, tiltquad.rbf\n"
-        "import tiltquad.frames, tiltquad.trajectories, tiltquad.uncertainty, tiltquad.sim\n"
+        "import tiltquad.frames, tiltquad.references, tiltquad.uncertainty, tiltquad.sim\n"
         "import tiltquad.metrics\n"
         "bad = sorted(m for m in sys.modules if m == 'mujoco' or m.startswith('mujoco.'))\n"
         "print(','.join(bad))\n"
@@ -23,7 +23,7 @@ def test_the_same_controller_object_flies_both_plants():
     import numpy as np
 
     from tiltquad.control import make_controller
-    from tiltquad.mujoco_plant import MujocoPlant
+    from tiltquad.plants import MujocoPlant
     from tiltquad.plants import PaperPlant
     from tiltquad.sim import simulate
     from tiltquad.uncertainty import Uncertainty

@@ -1,4 +1,4 @@
-"""Tests of tiltquad.mujoco_plant.MujocoPlant.
+"""Tests of tiltquad.plants.mujoco.MujocoPlant.
 
 Oracles: the paper's model integrated independently (`PaperPlant`, RK4), the analytic damping of
 Tables 1 and 2, MuJoCo's own mass matrix, generalised forces and qfrc_actuator, and finite
@@ -19,7 +19,7 @@ from helpers import mujoco_warnings
 
 from tiltquad import frames
 from tiltquad.model import MODEL_DIR, load_model
-from tiltquad.mujoco_plant import (
+from tiltquad.plants import (
     ActuatorCommand,
     MujocoPlant,
     NonFiniteCommandError,

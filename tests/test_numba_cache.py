@@ -38,30 +38,35 @@ def _cached(root: Path) -> list[str]:
 ALL = sorted(Path(name).stem for name in _numba_cache.KERNEL_MODULES)
 
 
+def _users(changed: str) -> list[str]:
+    """The kernel modules whose caches must go when module ``changed`` changes (stems): those
+    that use it (numba itself checks a module's own file)."""
+    return sorted(Path(name).stem for name, uses in _numba_cache.KERNEL_MODULES.items()
+                  if changed in uses)
+
+
+SELF_CHECKED = sorted(Path(name).stem for name, uses in _numba_cache.KERNEL_MODULES.items()
+                      if not uses)
+
+
 def _check_guard(root: Path) -> None:
     _sources(root)
     _fill(root)
     assert _cached(root) == ALL
     _numba_cache.refresh(root)  # no stamp: those that use other modules cleared, stamped
-    assert _cached(root) == ["_kernels", "_plant_kernels"]
+    assert _cached(root) == SELF_CHECKED
     # Caches compiled since are kept while the sources stay as they are.
     _fill(root)
     assert not _numba_cache.refresh(root)
     assert _cached(root) == ALL
-    # A callee changes: the caches of its callers go (they hold its code), no others. Its
-    # own go by numba's own check of its file (not this guard's).
-    (root / "_record.py").write_text("# _record.py, changed\n")
-    assert _numba_cache.refresh(root)
-    assert _cached(root) == ["_fused", "_kernels", "_plant_kernels", "_record"]
-    _fill(root)
-    (root / "_kernels.py").write_text("# _kernels.py, changed\n")
-    assert _numba_cache.refresh(root)
-    assert _cached(root) == ["_kernels", "_plant_kernels"]
-    # A module whose constants the kernels read changes: the modules that read them go.
-    _fill(root)
-    (root / "control/common.py").write_text("SIG_FLOOR = 2e-9\n")
-    assert _numba_cache.refresh(root)
-    assert _cached(root) == ["_kernels", "_plant_kernels"]
+    # A callee changes: the caches of its callers go (they hold its code), no others.
+    for changed in ("frames.py", "plants/kernels.py", "_kernels.py", "control/common.py"):
+        _fill(root)
+        (root / changed).write_text(f"# {changed}, changed\n")
+        assert _numba_cache.refresh(root)
+        gone = _users(changed)
+        assert gone, changed
+        assert _cached(root) == sorted(set(ALL) - set(gone)), changed
     # Nothing but the package's kernel caches was touched.
     for folder in _numba_cache.cache_folders(root):
         assert (folder / "someone_else.g-3.py311.nbi").exists()
@@ -71,8 +76,8 @@ def test_the_guard_clears_the_in_tree_caches(tmp_path, monkeypatch):
     monkeypatch.setattr(config, "CACHE_DIR", "")
     root = tmp_path / "pkg"
     _sources(root)
-    assert set(_numba_cache.cache_folders(root)) == {root / "__pycache__",
-                                                    root / "control" / "__pycache__"}
+    assert set(_numba_cache.cache_folders(root)) == {
+        (root / name).parent / "__pycache__" for name in _numba_cache.KERNEL_MODULES}
     _check_guard(root)
 
 
@@ -82,8 +87,9 @@ def test_the_guard_clears_a_numba_cache_dir(tmp_path, monkeypatch):
     root = tmp_path / "pkg"
     _sources(root)
     folders = set(_numba_cache.cache_folders(root))
-    assert len(folders) == 2 and all(f.is_relative_to(tmp_path / "numba-cache")
-                                     for f in folders)
+    dirs = {str(Path(name).parent) for name in _numba_cache.KERNEL_MODULES}
+    assert len(folders) == len(dirs) and all(f.is_relative_to(tmp_path / "numba-cache")
+                                             for f in folders)
     _check_guard(root)
 
 
@@ -96,9 +102,10 @@ def test_an_unreadable_stamp_is_replaced(tmp_path, monkeypatch):
     stamp.write_bytes(b"\xff\xfe not ascii")
     _fill(root)
     assert _numba_cache.refresh(root)
-    uses = _numba_cache.KERNEL_MODULES["_flight.py"]
-    assert stamp.read_text().splitlines()[0] == (
-        "_flight.py " + _numba_cache.sources_digest(root, uses))
+    first = sorted(name for name, uses in _numba_cache.KERNEL_MODULES.items()
+                   if uses and Path(name).parent == Path("."))[0]
+    lines = dict(line.split(" ", 1) for line in stamp.read_text().splitlines())
+    assert lines[first] == _numba_cache.sources_digest(root, _numba_cache.KERNEL_MODULES[first])
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -23,7 +23,7 @@ from tiltquad.faults import (
     parse_stuck_joint,
 )
 from tiltquad.model import load_model
-from tiltquad.mujoco_plant import ActuatorCommand, MujocoPlant
+from tiltquad.plants import ActuatorCommand, MujocoPlant
 from tiltquad.sim import SINGULARITY_MARGIN
 
 FAST = settings(max_examples=150, deadline=None,

@@ -36,11 +36,11 @@ from tiltquad.faults import (
     parse_stuck_joint,
 )
 from tiltquad.model import load_model, vehicle_params
-from tiltquad.mujoco_plant import MujocoPlant, NonFiniteCommandError
+from tiltquad.plants import MujocoPlant, NonFiniteCommandError
 from tiltquad.plants import PaperPlant
 from tiltquad.rerun_log import read_series
 from tiltquad.sim import RUNAWAY_ERROR, simulate
-from tiltquad.trajectories import Constant, Reference
+from tiltquad.references import Constant, Combined
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -540,7 +540,7 @@ class _Seeing:
 
 def test_sensor_noise_is_seeded_gaussian_and_only_the_controller_sees_it(params):
     noise = SensorNoise(eta=0.01, xi=0.02, eta_dot=0.03, xi_dot=0.04)
-    hover = Reference(Constant(), Constant())
+    hover = Combined(Constant(), Constant())
 
     def run(seed, faults=FaultSchedule.of(noise)):
         ctrl = _Seeing(make_controller("anc", params))

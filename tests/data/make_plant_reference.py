@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltquad.mujoco_plant import ActuatorCommand, MujocoPlant
+from tiltquad.plants import ActuatorCommand, MujocoPlant
 from tiltquad.state import Wrench
 from tiltquad.uncertainty import Uncertainty
 

@@ -54,7 +54,13 @@ class RotationalAFTNC(_Subsystem):
     Attributes:
         kernel: the compiled step's state (`tiltquad.control._fused.AftncRot`) with the
             low-rank scheme; None with the dense oracle (a Python step, for checks).
+        compiled: with the low-rank scheme, run the whole step as one compiled call (True,
+            the default); False calls the scheme's own methods between the compiled parts
+            (the same arithmetic; lets a test observe or replace the scheme's calls; a flight
+            then runs the controller as a Python controller).
     """
+
+    compiled = True
 
     def __init__(
         self, gains: RotationalGains | None = None, dt: float = 1e-3, *, seed: int = 0,
@@ -100,7 +106,7 @@ class RotationalAFTNC(_Subsystem):
         the body torque tau_b and the step's signals."""
         eta, eta_dot = as_input(eta), as_input(eta_dot)
         rp, rv, ra = as_input(ref.pos), as_input(ref.vel), as_input(ref.acc)
-        if self.kernel is not None:
+        if self.kernel is not None and self.compiled:
             self._step(self.kernel, eta, eta_dot, rp, rv, ra)
             return self._output()
         # The dense oracle: the same steps around the numpy scheme.
@@ -139,7 +145,10 @@ class TranslationalAFTNC(_Subsystem):
 
     Attributes:
         kernel: as `RotationalAFTNC.kernel` (`tiltquad.control._fused.AftncTra`).
+        compiled: as `RotationalAFTNC.compiled`.
     """
+
+    compiled = True
 
     def __init__(
         self, params: VehicleParams, gains: TranslationalGains | None = None, dt: float = 1e-3,
@@ -182,7 +191,7 @@ class TranslationalAFTNC(_Subsystem):
         returns the body force u and the step's signals."""
         xi, xi_dot, eta = as_input(xi), as_input(xi_dot), as_input(eta)
         rp, rv, ra = as_input(ref.pos), as_input(ref.vel), as_input(ref.acc)
-        if self.kernel is not None:
+        if self.kernel is not None and self.compiled:
             self._step(self.kernel, xi, xi_dot, eta, rp, rv, ra)
             return self._output()
         g, out = self.gains, self._out

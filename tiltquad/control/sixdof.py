@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..references import ReferenceSample
+from ..references import Reference, ReferenceSample
 from ..state import State, VehicleParams, Wrench
 from . import _fused
 from .aftnc import RotationalAFTNC, TranslationalAFTNC
@@ -51,7 +51,9 @@ class SixDofController:
     def __getattr__(self, name: str):
         if name == "kernel":  # compiled subsystems only (CompiledController)
             rot, tra = self.rotational.kernel, self.translational.kernel
-            if rot is not None and tra is not None:
+            if (rot is not None and tra is not None
+                    and getattr(self.rotational, "compiled", True)
+                    and getattr(self.translational, "compiled", True)):
                 return _fused.SixDofKernel(rot, tra)
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
@@ -61,8 +63,11 @@ class SixDofController:
         self.translational.reset()
         self._last = None
 
-    def update(self, state: State, reference: ReferenceSample) -> ControlOutput:
-        """One control step at time state.t (s) from the reference sample of that time."""
+    def update(self, state: State, reference: ReferenceSample | Reference) -> ControlOutput:
+        """One control step at time state.t (s) from the reference sample of that time (or a
+        `tiltquad.references.Reference`, then sampled at state.t)."""
+        if not isinstance(reference, ReferenceSample):
+            reference = reference(state.t)
         rot = self.rotational.update(state.eta, state.eta_dot, reference.attitude)
         tra = self.translational.update(state.xi, state.xi_dot, state.eta, reference.position)
         self._last = ControlOutput(Wrench(tra.command, rot.command), rot, tra)

@@ -625,7 +625,9 @@ class MujocoPlant:
         """The current `State`: xi = qpos[0:3], xi_dot = qvel[0:3] (world), eta = ZYX Euler
         angles of the core's quaternion (as `frames.quat_to_euler`), omega_b = qvel[3:6]
         (body), eta_dot = R1(eta)^-1 omega_b (eq. 2)."""
-        return state_from_vector(self.t, self.kernel.state.copy())
+        out = np.empty(15)
+        kern.state_vector(self.kernel.free_qpos, self.kernel.free_qvel, out)
+        return state_from_vector(self.t, out)
 
     def step(self, command: ActuatorCommand | Wrench) -> State:
         """Apply ``command`` over one control period (n_substeps physics steps); returns the
