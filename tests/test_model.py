@@ -1,13 +1,16 @@
-"""Tests of the MuJoCo model (models/*.xml) and tiltquad.model.
+"""Tests of the MuJoCo model (models/*.xml) and tiltquad.model, in both variants.
 
-Oracles: the paper's nominal mass and inertia, MuJoCo's own mass matrix and qfrc_actuator, and the
-closed-form responses of the second-order servo and first-order rotor models.
+Oracles: the paper's nominal mass and inertia, MuJoCo's own mass matrix, qfrc_actuator and
+actuator torques, and the closed-form responses of the linear servo (PID on the hinge inertia)
+and of the rotor lags. The model files' own physics in plain MuJoCo (servo limits, gyroscopic
+and spin-up torques, landing, formatting): tests/test_model_files_menagerie.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 
 import mujoco
 import numpy as np
@@ -16,8 +19,10 @@ from helpers import mujoco_warnings
 
 from tiltquad.model import (
     MODEL_DIR,
+    VARIANTS,
     RotorGeometry,
     load_model,
+    model_variant,
     physics_model,
     rotor_geometry,
     thrust_vectors_from_angles,
@@ -30,22 +35,26 @@ PAPER_INERTIA = np.array([0.04463, 0.04463, 0.08844])  # kg m^2, Table 1 (nomina
 MASS_RTOL = 1e-9  # the model's numbers are chosen to give the paper's exactly
 WRENCH_RTOL = 1e-9
 
-VARIANTS = {
+MODELS = {
     "vehicle": {},
-    "vehicle-massless": {"massless_tilt": True},
+    "vehicle-ideal": {"variant": "ideal"},
     "scene": {"scene": True},
-    "scene-massless": {"scene": True, "massless_tilt": True},
+    "scene-ideal": {"scene": True, "variant": "ideal"},
 }
+#: The documented servo classes (models/README.md): stall torque (N m) and no-load speed,
+#: 0.10 s per 60 deg (rad/s).
+SERVO_STALL = {"servo": 1.5, "push": 0.6}
+NO_LOAD_SPEED = np.pi / 3 / 0.10
+
+
+@pytest.fixture(scope="module", params=list(MODELS), ids=list(MODELS))
+def any_model(request: pytest.FixtureRequest) -> mujoco.MjModel:
+    return load_model(**MODELS[request.param])
 
 
 @pytest.fixture(scope="module", params=list(VARIANTS), ids=list(VARIANTS))
-def any_model(request: pytest.FixtureRequest) -> mujoco.MjModel:
-    return load_model(**VARIANTS[request.param])
-
-
-@pytest.fixture(scope="module", params=[False, True], ids=["default", "massless"])
 def vehicle(request: pytest.FixtureRequest) -> mujoco.MjModel:
-    return load_model(massless_tilt=request.param)
+    return load_model(variant=request.param)
 
 
 @pytest.fixture(scope="module")
@@ -69,10 +78,10 @@ def random_unit_quaternion(rng: np.random.Generator) -> np.ndarray:
 # Compiling and stepping (Menagerie's model test)
 
 
-@pytest.mark.parametrize("variant", list(VARIANTS))
-def test_compiles_without_warnings(variant: str) -> None:
+@pytest.mark.parametrize("name", list(MODELS))
+def test_compiles_without_warnings(name: str) -> None:
     with mujoco_warnings() as messages:
-        model = load_model(**VARIANTS[variant])
+        model = load_model(**MODELS[name])
         mujoco.mj_forward(model, mujoco.MjData(model))
     assert messages == []
 
@@ -94,14 +103,25 @@ def test_steps_under_random_controls_without_warnings(any_model: mujoco.MjModel)
 
 
 def test_hover_keyframe_is_an_equilibrium(any_model: mujoco.MjModel) -> None:
+    """1 s from the hover keyframe (the thrust controls held, as written in it): nothing
+    accelerates, the vehicle and its gimbals stay still, the propellers (realistic) keep their
+    speed and the thrust lags (ideal) their settled value."""
     model = any_model
+    geometry = rotor_geometry(model)
     data = hover_data(model)
-    start = data.qpos.copy()
+    start, speed = data.qpos.copy(), data.qvel.copy()
     mujoco.mj_step(model, data, nstep=round(1.0 / model.opt.timestep))
     assert np.abs(data.qacc).max() < 1e-6
-    assert np.abs(data.qvel).max() < 1e-9
-    assert np.abs(data.qpos - start).max() < 1e-9
-    np.testing.assert_allclose(data.act, data.ctrl[model.actuator_dyntype != 0], rtol=1e-12)
+    spins = geometry.spin_dofadr[geometry.spin_dofadr >= 0]
+    angles = model.jnt_qposadr[geometry.spin_joint_id[geometry.spin_joint_id >= 0]]
+    assert np.abs(np.delete(data.qvel, spins)).max() < 1e-9
+    assert np.abs(np.delete(data.qpos - start, angles)).max() < 1e-9
+    np.testing.assert_allclose(data.qvel[spins], speed[spins], rtol=1e-12)
+    np.testing.assert_allclose(data.qpos[angles], speed[spins] * data.time, rtol=1e-9)
+    if not geometry.spinning:
+        lagged = model.actuator_actadr[geometry.thrust_actuator_id]
+        np.testing.assert_allclose(data.act[lagged], data.ctrl[geometry.thrust_actuator_id],
+                                   rtol=1e-12)
 
 
 def test_sensors_at_hover(vehicle: mujoco.MjModel) -> None:
@@ -140,8 +160,8 @@ def test_vehicle_params_agree_with_mujoco_mass_matrix(vehicle: mujoco.MjModel) -
     )
 
 
-def test_massless_tilt_moves_the_rotor_groups_mass_into_the_core() -> None:
-    default, massless = load_model(), load_model(massless_tilt=True)
+def test_ideal_variant_moves_the_rotor_groups_mass_into_the_core() -> None:
+    default, massless = load_model(), load_model(variant="ideal")
     core = default.body("tiltquad").id
     tilt = [b for b in range(default.nbody) if default.body_rootid[b] == core and b != core]
     assert np.all(default.body_mass[tilt] >= 0.03)
@@ -153,16 +173,18 @@ def test_massless_tilt_moves_the_rotor_groups_mass_into_the_core() -> None:
     np.testing.assert_allclose(massless.body_inertia[core], PAPER_INERTIA, rtol=1e-4)
 
 
-@pytest.mark.parametrize("massless", [False, True])
-def test_centre_of_mass_stays_at_the_body_origin_for_any_tilt(massless: bool) -> None:
-    model = load_model(massless_tilt=massless)
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_centre_of_mass_stays_at_the_body_origin_for_any_tilt(variant: str) -> None:
+    model = load_model(variant=variant)
     geometry = rotor_geometry(model)
     data = mujoco.MjData(model)
     rng = np.random.default_rng(7)
+    spins = model.jnt_qposadr[geometry.spin_joint_id[geometry.spin_joint_id >= 0]]
     for _ in range(20):
         data.qpos[3:7] = random_unit_quaternion(rng)
         data.qpos[geometry.servo_qposadr] = rng.uniform(*geometry.servo_range.T)
         data.qpos[geometry.push_qposadr] = rng.uniform(*geometry.push_range.T)
+        data.qpos[spins] = rng.uniform(-np.pi, np.pi, len(spins))
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         np.testing.assert_allclose(data.subtree_com[geometry.body_id], data.qpos[:3], atol=1e-12)
@@ -190,13 +212,16 @@ def test_rotor_geometry_layout() -> None:
     np.testing.assert_allclose(geometry.push_range, [[-np.pi / 2, np.pi / 2]] * 4)
 
 
-@pytest.mark.parametrize("massless", [False, True])
-def test_wrench_map_matches_mujoco_qfrc_actuator(massless: bool) -> None:
-    model = load_model(massless_tilt=massless)
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_wrench_map_matches_mujoco_qfrc_actuator(variant: str) -> None:
+    """A f against MuJoCo's generalised actuator force on the free joint (the drag torque
+    acting on the spinning propeller included; the motors' torques are internal)."""
+    model = load_model(variant=variant)
     geometry = rotor_geometry(model)
     a = wrench_map(model)
     data = mujoco.MjData(model)
     act = model.actuator_actadr[geometry.thrust_actuator_id]
+    spins = model.jnt_qposadr[geometry.spin_joint_id[geometry.spin_joint_id >= 0]]
     rng = np.random.default_rng(42)
     for _ in range(64):
         servo = rng.uniform(*geometry.servo_range.T)
@@ -206,9 +231,14 @@ def test_wrench_map_matches_mujoco_qfrc_actuator(massless: bool) -> None:
         data.qpos[3:7] = random_unit_quaternion(rng)
         data.qpos[geometry.servo_qposadr] = servo
         data.qpos[geometry.push_qposadr] = push
+        data.qpos[spins] = rng.uniform(-np.pi, np.pi, len(spins))
         data.qvel[:] = 0
         data.ctrl[:] = 0
-        data.act[act] = thrust  # actuator force = gain * act for the lagged rotors
+        data.act[:] = 0
+        if geometry.spinning:  # force = ctrl (the thrust written from the spin speed)
+            data.ctrl[geometry.thrust_actuator_id] = thrust
+        else:  # force = gain * act for the lagged rotors
+            data.act[act] = thrust
         mujoco.mj_forward(model, data)
         np.testing.assert_allclose(data.actuator_force[geometry.thrust_actuator_id], thrust)
 
@@ -301,53 +331,145 @@ def test_thrust_limit_allows_the_papers_manoeuvres() -> None:
 # Actuator dynamics
 
 
-def servo_second_order(model: mujoco.MjModel, actuator: int) -> tuple[float, float]:
-    """Natural frequency (rad/s) and damping ratio of a position servo on the free-floating
-    vehicle at zero tilt: I_eff = 1 / (M^-1)_jj."""
+def hinge_inertia(model: mujoco.MjModel, dof: int) -> float:
+    """The inertia a hinge servo drives on the free-floating vehicle at zero tilt:
+    1 / (M^-1)_jj, armature included (kg m^2)."""
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     mass_matrix = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, data, mass_matrix)
+    return 1.0 / np.linalg.inv(mass_matrix)[dof, dof]
+
+
+def servo_gains(model: mujoco.MjModel, actuator: int) -> tuple[float, float, float]:
+    """kp (N m/rad), kd (N m s/rad), ki (N m/(rad s)) of a hinge servo below its limits, as
+    MuJoCo's own torque changes with the hinge angle, its speed and the integral state (the
+    last activation; with actearly the integral's Euler step adds ki h to kp, included)."""
+    data = mujoco.MjData(model)
     dof = model.jnt_dofadr[model.actuator_trnid[actuator, 0]]
-    inertia = 1.0 / np.linalg.inv(mass_matrix)[dof, dof]
-    kp = model.actuator_gainprm[actuator, 0]
-    kv = -model.actuator_biasprm[actuator, 2]
-    omega = np.sqrt(kp / inertia)
-    return omega, kv / (2 * np.sqrt(kp * inertia))
+    qadr = model.jnt_qposadr[model.actuator_trnid[actuator, 0]]
+    last = model.actuator_actadr[actuator] + model.actuator_actnum[actuator] - 1
+
+    def torque(dq: float = 0.0, dv: float = 0.0, dz: float = 0.0) -> float:
+        mujoco.mj_resetData(model, data)
+        data.qpos[qadr] += dq
+        data.qvel[dof] += dv
+        if dz:
+            data.act[last] += dz
+        mujoco.mj_forward(model, data)
+        return float(data.actuator_force[actuator])
+
+    eps = 1e-4
+    kp = -(torque(dq=eps) - torque(dq=-eps)) / (2 * eps)
+    kd = -(torque(dv=eps) - torque(dv=-eps)) / (2 * eps)
+    ki = (torque(dz=eps) - torque(dz=-eps)) / (2 * eps) if model.actuator_actnum[actuator] else 0.0
+    return kp, kd, ki
 
 
-@pytest.mark.parametrize("massless", [False, True])
+@pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("name", ["servo1", "push3"])
-def test_servo_step_response_is_the_documented_second_order(name: str, massless: bool) -> None:
-    model = load_model(massless_tilt=massless)
+def test_servo_step_response_is_the_documented_linear_servo(name: str, variant: str) -> None:
+    """A 0.005 rad step (below the torque limit and within one step of the slew limit): the
+    hinge follows the linear PID on its inertia, I q'' = kp (r - q) - kd q' + ki z, z' = r - q,
+    integrated exactly (matrix exponential), to 2e-3 of the step over 150 ms. Its PD part is the
+    documented ~20 Hz, slightly underdamped servo."""
+    from scipy.linalg import expm
+
+    model = load_model(variant=variant)
     model.opt.gravity[:] = 0  # the servo alone: no thrust, no weight
     actuator = model.actuator(name).id
-    omega, zeta = servo_second_order(model, actuator)
-    # ~20 Hz closed-loop, slightly underdamped (docs/model.md).
+    dof = model.jnt_dofadr[model.actuator_trnid[actuator, 0]]
+    inertia = hinge_inertia(model, dof)
+    kp, kd, ki = servo_gains(model, actuator)
+    omega, zeta = np.sqrt(kp / inertia), kd / (2 * np.sqrt(kp * inertia))
     bandwidth = omega * np.sqrt(1 - 2 * zeta**2 + np.sqrt((1 - 2 * zeta**2) ** 2 + 1))
     assert 15 <= bandwidth / (2 * np.pi) <= 25
     assert 0.6 <= zeta <= 1.0
+    assert 5 <= ki / kp <= 20  # the integral removes an offset within ~0.1 s
 
+    step = 0.005
+    # State [q, q', z] with z the integral of r - q: x' = A x + b r.
+    a = np.array([[0, 1, 0], [-kp / inertia, -kd / inertia, ki / inertia], [-1, 0, 0]])
+    b = np.array([0, kp / inertia, 1]) * step
     data = mujoco.MjData(model)
-    step = 0.01  # rad, inside the linear range (no torque saturation)
     data.ctrl[actuator] = step
-    qpos = model.jnt_qposadr[model.actuator_trnid[actuator, 0]]
-    omega_d = omega * np.sqrt(1 - zeta**2)
+    qadr = model.jnt_qposadr[model.actuator_trnid[actuator, 0]]
     worst = 0.0
     for _ in range(150):
         mujoco.mj_step(model, data)
         t = data.time
-        expected = step * (
-            1
-            - np.exp(-zeta * omega * t)
-            * (np.cos(omega_d * t) + zeta / np.sqrt(1 - zeta**2) * np.sin(omega_d * t))
-        )
-        worst = max(worst, abs(data.qpos[qpos] - expected))
+        block = expm(np.block([[a, b[:, None]], [np.zeros((1, 4))]]) * t)
+        expected = block[0, 3]  # x(t) from x(0) = 0 under the constant input
+        worst = max(worst, abs(data.qpos[qadr] - expected))
     assert worst < 2e-3 * step
 
 
-def test_rotor_lag_is_first_order() -> None:
+@pytest.mark.parametrize("kind", ["servo", "push"])
+def test_servo_limits_are_the_documented_servo_class(kind: str) -> None:
+    """The realistic servos' stall torque and no-load speed in RotorGeometry (read from MuJoCo's
+    own torques) are the documented datasheet class, and MuJoCo's torque at the supply limit
+    falls on the motor's line tau_stall (1 - w / w_noload) at any speed."""
     model = load_model()
+    geometry = rotor_geometry(model)
+    torque = getattr(geometry, f"{kind}_torque_limit")
+    speed = getattr(geometry, f"{kind}_speed_limit")
+    np.testing.assert_allclose(torque, SERVO_STALL[kind], rtol=1e-9)
+    np.testing.assert_allclose(speed, NO_LOAD_SPEED, rtol=1e-4)
+    assert geometry.servo_rate == pytest.approx(NO_LOAD_SPEED, rel=1e-4)
+    actuator = getattr(geometry, f"{kind}_actuator_id")[0]
+    joint = model.actuator_trnid[actuator, 0]
+    data = mujoco.MjData(model)
+    for w in (-5.0, 0.0, 3.0, 8.0, 12.0):  # 12 rad/s: beyond it the motor brakes
+        mujoco.mj_resetData(model, data)
+        data.qpos[model.jnt_qposadr[joint]] = -3.0  # far behind a command of 0
+        data.qvel[model.jnt_dofadr[joint]] = w
+        mujoco.mj_forward(model, data)
+        line = torque[0] * (1 - w / speed[0])
+        assert data.actuator_force[actuator] == pytest.approx(line, rel=1e-9, abs=1e-12)
+
+
+def test_ideal_variant_servos_have_no_limits() -> None:
+    """The ideal variant's servos are the realistic ones' PID gains without their supply,
+    slew and integral limits: torque proportional to the error at any error, the same gains."""
+    realistic, ideal = load_model(), load_model(variant="ideal")
+    geometry = rotor_geometry(ideal)
+    for field in ("servo_speed_limit", "push_speed_limit", "servo_torque_limit",
+                  "push_torque_limit"):
+        assert np.all(np.isinf(getattr(geometry, field))), field
+    assert geometry.servo_rate == math.inf
+    for name in ("servo2", "push4"):
+        a, b = servo_gains(realistic, realistic.actuator(name).id), servo_gains(
+            ideal, ideal.actuator(name).id)
+        np.testing.assert_allclose(a, b, rtol=1e-6)
+        data = mujoco.MjData(ideal)
+        actuator = ideal.actuator(name).id
+        data.qpos[ideal.jnt_qposadr[ideal.actuator_trnid[actuator, 0]]] = -1.0
+        mujoco.mj_forward(ideal, data)
+        assert data.actuator_force[actuator] == pytest.approx(b[0] * 1.0, rel=1e-9)
+
+
+def test_spinning_rotors_carry_the_lag_on_their_speed() -> None:
+    """Realistic: the propellers' spin inertia I_p is the documented 7.5e-5 kg m^2 (the spin
+    dof's own inertia), the speed loop's slow pole is 30 ms, and a speed step follows
+    I_p s^2 + kv s + kp (drag-free: thrust 0) with the slow pole as its lag. Ideal: no spin
+    joint, the same 30 ms on the thrust (test_rotor_lag_is_first_order)."""
+    model = load_model()
+    geometry = rotor_geometry(model)
+    assert geometry.spinning
+    np.testing.assert_allclose(geometry.spin_inertia, 7.5e-5, rtol=1e-12)
+    np.testing.assert_allclose(geometry.time_constant, 0.03, rtol=1e-9)
+    ideal = rotor_geometry(load_model(variant="ideal"))
+    assert not ideal.spinning
+    np.testing.assert_array_equal(ideal.spin_joint_id, -1)
+    np.testing.assert_array_equal(ideal.spin_inertia, 0.0)
+    np.testing.assert_allclose(ideal.time_constant, geometry.time_constant, rtol=1e-12)
+    assert model_variant(model) == "realistic"
+    assert model_variant(load_model(variant="ideal")) == "ideal"
+
+
+def test_rotor_lag_is_first_order() -> None:
+    """The ideal variant: the thrust follows its command with the first-order lag."""
+    model = load_model(variant="ideal")
     model.opt.gravity[:] = 0
     geometry = rotor_geometry(model)
     tau = geometry.time_constant[0]
@@ -390,9 +512,17 @@ def test_vehicle_does_not_collide_with_itself(scene: mujoco.MjModel) -> None:
         or (model.geom_contype[floor] & model.geom_conaffinity[g])
     }
     assert colliding == {"core"} | {f"{part}{i}" for part in ("leg", "prop") for i in range(1, 5)}
+    # Pairs of the vehicle's own collision geoms: on one body (never collide) or on a body pair
+    # the model excludes; geoms of other vehicles are not excluded (tests/
+    # test_model_files_menagerie.py flies two into each other).
+    excluded = {(int(x) >> 16, int(x) & 0xFFFF) for x in model.exclude_signature}
     for g in vehicle:
         for h in vehicle:
-            assert not model.geom_contype[g] & model.geom_conaffinity[h]
+            pair = tuple(sorted((int(model.geom_bodyid[g]), int(model.geom_bodyid[h]))))
+            compatible = (model.geom_contype[g] & model.geom_conaffinity[h]
+                          or model.geom_contype[h] & model.geom_conaffinity[g])
+            if compatible and pair[0] != pair[1]:
+                assert pair in excluded, (model.geom(g).name, model.geom(h).name)
     # And in every gimbal position, nothing touches (the vehicle is in the air).
     data = mujoco.MjData(model)
     rng = np.random.default_rng(5)
@@ -464,6 +594,21 @@ def test_load_model_errors(tmp_path) -> None:
         load_model(MODEL_DIR / "tiltquad.xml", scene=True)
 
 
+def test_load_model_variants() -> None:
+    """variant names the variant, massless_tilt is its former spelling, bad values are refused
+    naming them."""
+    assert load_model(massless_tilt=True).nq == load_model(variant="ideal").nq
+    assert load_model(massless_tilt=False).nq == load_model().nq == load_model(
+        variant="realistic").nq
+    assert load_model(variant="ideal").nq == load_model().nq - 4  # no spin joints
+    with pytest.raises(ValueError, match="'massless'"):
+        load_model(variant="massless")
+    with pytest.raises(ValueError, match="contradicts"):
+        load_model(variant="realistic", massless_tilt=True)
+    model = load_model(MODEL_DIR / "scene.xml", variant="ideal")
+    assert model.geom("floor").id >= 0 and not rotor_geometry(model).spinning
+
+
 def test_load_model_from_explicit_path_equals_default() -> None:
     a, b = load_model(MODEL_DIR / "tiltquad.xml"), load_model()
     assert a.nq == b.nq and a.nu == b.nu
@@ -509,7 +654,8 @@ def test_physics_twin_steps_bit_identically(scene: mujoco.MjModel) -> None:
         data.qvel[:6] = [0.3, -0.2, -1.0, 2.0, -1.5, 0.7]
         ncon = []
         for k in range(800):
-            data.ctrl[4:] = 1.2 * np.sin(0.02 * k + np.arange(8))
+            data.ctrl[8:] = 1.2 * np.sin(0.02 * k + np.arange(8))  # the gimbals
+            data.ctrl[4:8] = 300.0  # the motors, rad/s
             data.ctrl[:4] = 3.0
             mujoco.mj_step(model, data)
             ncon.append(data.ncon)

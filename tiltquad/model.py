@@ -27,6 +27,7 @@ reaction torque kappa T points along the thrust.
 
 from __future__ import annotations
 
+import math
 import os
 import weakref
 from dataclasses import dataclass
@@ -43,10 +44,23 @@ MODEL_DIR: Path = Path(__file__).resolve().parent.parent / "models"
 CORE_BODY = "tiltquad"
 """Name of the core body (the one with the free joint ``root``)."""
 
-# Mass and principal inertia left on each tilt body with massless_tilt=True: small enough to be
+VARIANTS = ("realistic", "ideal")
+"""The model variants `load_model` builds (docs/model.md, "Variants"): ``"realistic"``, the MJCF as
+written (servos with speed and torque limits, spinning propellers, the lag on the rotor speed);
+``"ideal"``, the paper's rigid body (massless tilt groups, no spin inertia, linear servos without
+limits, the lag on the thrust)."""
+
+# Mass and principal inertia left on each tilt body of the ideal variant: small enough to be
 # negligible, large enough to keep MuJoCo's inertia checks and the mass matrix well defined.
 _TINY_MASS = 1e-6  # kg
 _TINY_INERTIA = 1e-10  # kg m^2
+
+# Slots of a compiled dcmotor actuator's parameters (the same in MuJoCo 4.0.1 and 4.1): the
+# controller's integral gain and supply limit in gainprm, its setpoint slew limit and integral
+# clamp in dynprm. Only the ideal variant edits them (its servos' limits off); tests/test_model.py
+# checks the result against MuJoCo's own torques.
+_DC_KI, _DC_VMAX = 5, 7  # gainprm
+_DC_SLEW, _DC_IMAX = 7, 8  # dynprm
 
 
 # --------------------------------------------------------------------------------------------
@@ -56,20 +70,29 @@ _TINY_INERTIA = 1e-10  # kg m^2
 def load_model(
     path: str | os.PathLike[str] | None = None,
     *,
-    massless_tilt: bool = False,
+    variant: str | None = None,
+    massless_tilt: bool | None = None,
     scene: bool = False,
 ) -> mujoco.MjModel:
-    """Compile the tiltquad MJCF.
+    """Compile the tiltquad MJCF, as one of its `VARIANTS`.
 
     Args:
         path: an MJCF file that contains the vehicle (body ``tiltquad``). Default:
             ``MODEL_DIR / "tiltquad.xml"``, or ``MODEL_DIR / "scene.xml"`` with ``scene=True``.
-        massless_tilt: if True, every body below the core (servo and push bodies) keeps only a
-            negligible mass (1e-6 kg) and inertia (1e-10 kg m^2); the core takes their mass and
-            inertia so that the total mass, centre of mass and zero-tilt inertia are unchanged,
-            and each gimbal hinge's armature takes the removed inertia about its axis so that the
-            servo response is unchanged at zero tilt. Used to cross-check against the paper's
-            rigid-body model, in which tilting moves no mass.
+        variant: ``"realistic"`` (default): the file as written. ``"ideal"``: the spec edited
+            before compiling into the paper's rigid body, for the cross-check against its model
+            (3): every body below the core keeps only a negligible mass (1e-6 kg) and inertia
+            (1e-10 kg m^2) and the core takes theirs (total mass, centre of mass and zero-tilt
+            inertia unchanged), each gimbal hinge's armature takes the removed inertia about
+            its axis (same servo response at zero tilt); the propellers are welded to their
+            mounts (no spin joint, no motor: no spin inertia, no gyroscopic or spin-up torque);
+            the thrust actuators get the rotor lag as a first-order filter on the thrust
+            (ctrl = commanded thrust, act = thrust) with the time constant of the realistic
+            speed loop; the servos keep their PID gains without their supply, slew and integral
+            limits (linear: no speed or torque limit, no steady offset). docs/model.md has the
+            details.
+        massless_tilt: the former name of the ideal variant: True means ``variant="ideal"``,
+            False ``"realistic"``; None (default): not given.
         scene: load ``scene.xml`` (floor, light, sky) instead of the vehicle alone. Only with
             ``path=None``.
 
@@ -78,9 +101,11 @@ def load_model(
 
     Raises:
         FileNotFoundError: ``path`` does not name a file.
-        ValueError: both ``path`` and ``scene`` given, the file does not parse or compile, or it
-            has no body ``tiltquad``. The message names the file.
+        ValueError: an unknown ``variant``, ``massless_tilt`` contradicting ``variant``, both
+            ``path`` and ``scene`` given, the file does not parse or compile, or it has no body
+            ``tiltquad``. The message names the file or the value.
     """
+    variant = _variant(variant, massless_tilt)
     if path is None:
         path = MODEL_DIR / ("scene.xml" if scene else "tiltquad.xml")
     elif scene:
@@ -95,9 +120,65 @@ def load_model(
         raise ValueError(f"cannot compile MuJoCo model {path}: {err}") from err
     if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, CORE_BODY) < 0:
         raise ValueError(f"{path} has no body named {CORE_BODY!r}: not a tiltquad model")
-    if massless_tilt:
-        model = _compile_massless_tilt(spec, model)
+    if variant == "ideal":
+        model = _compile_ideal(spec, model)
     _LOADED[model] = (spec, _image(model))
+    return model
+
+
+def _variant(variant: str | None, massless_tilt: bool | None) -> str:
+    """The variant name from `load_model`'s two spellings (ValueError naming a bad value)."""
+    if variant is not None and variant not in VARIANTS:
+        raise ValueError(
+            f"unknown model variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    if massless_tilt is None:
+        return variant or "realistic"
+    implied = "ideal" if massless_tilt else "realistic"
+    if variant is not None and variant != implied:
+        raise ValueError(f"massless_tilt={massless_tilt!r} contradicts variant={variant!r}")
+    return implied
+
+
+def model_variant(model: mujoco.MjModel) -> str:
+    """``"realistic"`` if the model's propellers spin on joints (``spin{i}``, driven by
+    ``motor{i}``), else ``"ideal"`` (the rotor lag on the thrust actuators)."""
+    found = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "spin1") >= 0
+    return "realistic" if found else "ideal"
+
+
+def _compile_ideal(spec: mujoco.MjSpec, model: mujoco.MjModel) -> mujoco.MjModel:
+    """The ideal variant (`load_model`) of a compiled model and the spec it came from."""
+    geometry = rotor_geometry(model)
+    hover = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "hover")
+    hover_thrust = (model.key_ctrl[hover, geometry.thrust_actuator_id].copy() if hover >= 0
+                    else None)
+    for i in range(geometry.n_rotors):
+        if geometry.motor_actuator_id[i] >= 0:
+            # Weld the propeller to its mount; its thrust actuator takes the speed loop's lag.
+            spec.delete(spec.actuator(model.actuator(int(geometry.motor_actuator_id[i])).name))
+            spec.delete(spec.joint(model.joint(int(geometry.spin_joint_id[i])).name))
+            thrust = spec.actuator(model.actuator(int(geometry.thrust_actuator_id[i])).name)
+            thrust.dyntype = mujoco.mjtDyn.mjDYN_FILTER
+            thrust.dynprm = [float(geometry.time_constant[i])] + [0.0] * 9
+            thrust.actdim = 1
+        for ids in (geometry.servo_actuator_id, geometry.push_actuator_id):
+            servo = spec.actuator(model.actuator(int(ids[i])).name)
+            if servo.dyntype == mujoco.mjtDyn.mjDYN_DCMOTOR:
+                gain, dyn = list(servo.gainprm), list(servo.dynprm)
+                gain[_DC_VMAX], dyn[_DC_SLEW], dyn[_DC_IMAX] = 0.0, 0.0, 0.0
+                servo.gainprm, servo.dynprm = gain, dyn
+                servo.actdim = int(gain[_DC_KI] > 0)  # the integral; no slew state
+    if hover >= 0:
+        spec.delete(spec.key("hover"))
+    model = _compile_massless_tilt(spec, spec.compile())
+    if hover >= 0:
+        # Hover: at rest, untilted, the thrust lag settled at the realistic keyframe's thrust.
+        ctrl, act = np.zeros(model.nu), np.zeros(model.na)
+        ctrl[geometry.thrust_actuator_id] = hover_thrust
+        act[model.actuator_actadr[geometry.thrust_actuator_id]] = hover_thrust
+        key = spec.add_key(name="hover")
+        key.qpos, key.qvel, key.ctrl, key.act = model.qpos0, np.zeros(model.nv), ctrl, act
+        model = spec.compile()
     return model
 
 
@@ -344,7 +425,8 @@ def _full_mass_matrix(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 class RotorGeometry:
     """Rotor layout and constants read from a compiled model (n rotors; n = 4 for tiltquad).
 
-    Arrays are read-only. Ids index the compiled model they came from.
+    Arrays are read-only. Ids index the compiled model they came from; -1 where the variant has
+    no such element (the ideal variant has no spin joints and motors).
 
     Attributes:
         position: p_i, propeller centre (= pivot of both hinges) in the core body frame,
@@ -356,14 +438,23 @@ class RotorGeometry:
         kappa: k_m / k_f, reaction torque per thrust, m.
         kf: thrust coefficient k_f, T = k_f omega^2, N / (rad/s)^2.
         thrust_max: T_max, upper end of the thrust ctrlrange, shape (n,), N.
-        time_constant: first-order rotor lag of the thrust, shape (n,), s.
+        time_constant: the first-order rotor lag, shape (n,), s: of the rotor speed (the motor's
+            slow closed-loop pole) when the propellers spin, else of the thrust (its filter).
+        spin_inertia: I_p, the propeller's inertia about its spin axis (the spin dof's own
+            inertia, armature included), shape (n,), kg m^2; 0 without spin joints.
         servo_range: servo hinge limits [lo, hi], shape (n, 2), rad.
         push_range: push hinge limits [lo, hi], shape (n, 2), rad.
+        servo_speed_limit, push_speed_limit: each hinge servo's no-load speed (its supply
+            voltage over its back-EMF constant: the speed it cannot exceed unless an external
+            torque drives it), shape (n,), rad/s; inf for a servo without a supply limit.
+        servo_torque_limit, push_torque_limit: each hinge servo's stall torque, shape (n,),
+            N m; inf without a limit.
         body_id: core body id.
         thrust_actuator_id, servo_actuator_id, push_actuator_id: actuator ids, shape (n,).
-        servo_joint_id, push_joint_id: hinge joint ids, shape (n,).
+        motor_actuator_id: ids of the rotor motors ``motor{i}``, shape (n,).
+        servo_joint_id, push_joint_id, spin_joint_id: hinge joint ids, shape (n,).
         servo_qposadr, push_qposadr: the hinges' addresses in ``qpos``, shape (n,).
-        servo_dofadr, push_dofadr: the hinges' addresses in ``qvel``, shape (n,).
+        servo_dofadr, push_dofadr, spin_dofadr: the hinges' addresses in ``qvel``, shape (n,).
         thrust_site_id: site ids, shape (n,).
     """
 
@@ -374,18 +465,26 @@ class RotorGeometry:
     kf: float
     thrust_max: np.ndarray
     time_constant: np.ndarray
+    spin_inertia: np.ndarray
     servo_range: np.ndarray
     push_range: np.ndarray
+    servo_speed_limit: np.ndarray
+    push_speed_limit: np.ndarray
+    servo_torque_limit: np.ndarray
+    push_torque_limit: np.ndarray
     body_id: int
     thrust_actuator_id: np.ndarray
     servo_actuator_id: np.ndarray
     push_actuator_id: np.ndarray
+    motor_actuator_id: np.ndarray
     servo_joint_id: np.ndarray
     push_joint_id: np.ndarray
+    spin_joint_id: np.ndarray
     servo_qposadr: np.ndarray
     push_qposadr: np.ndarray
     servo_dofadr: np.ndarray
     push_dofadr: np.ndarray
+    spin_dofadr: np.ndarray
     thrust_site_id: np.ndarray
 
     def __post_init__(self) -> None:
@@ -408,13 +507,27 @@ class RotorGeometry:
         """Rotor speed limit sqrt(T_max / k_f), shape (n,), rad/s."""
         return np.sqrt(self.thrust_max / self.kf)
 
+    @property
+    def spinning(self) -> bool:
+        """Whether the propellers spin on joints driven by motors (the realistic variant): then
+        the rotor speed carries the lag and the thrust follows from the speed."""
+        return bool(np.all(self.spin_joint_id >= 0))
+
+    @property
+    def servo_rate(self) -> float:
+        """The slowest hinge's speed limit, rad/s (inf: none): one rate limit for both hinges
+        of every rotor, as the allocator's rate-aware layer takes it."""
+        return float(min(self.servo_speed_limit.min(), self.push_speed_limit.min()))
+
 
 def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
     """Read the rotor geometry from a compiled model and check the assumptions of the wrench map.
 
-    Rotor i (1-based) consists of actuator and site ``thrust{i}``, hinges and position
-    actuators ``servo{i}``, ``push{i}``, and the custom numeric ``kf``. Geometry is taken at
-    ``qpos0`` (zero tilt).
+    Rotor i (1-based) consists of actuator and site ``thrust{i}``, hinges and servo actuators
+    ``servo{i}``, ``push{i}``, the custom numeric ``kf`` and, in the realistic variant, the
+    spin hinge ``spin{i}`` of the propeller with its motor ``motor{i}``. Geometry is taken at
+    ``qpos0`` (zero tilt). The servos' stall torque and no-load speed are MuJoCo's own actuator
+    torques at a saturating position error, at rest and at 1 rad/s (`_servo_limits`).
 
     Args:
         model: a compiled tiltquad model.
@@ -426,10 +539,12 @@ def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
         ValueError: a named element is missing, or the model breaks an assumption of the linear
             wrench map: the hinge axes and the thrust axis are not orthonormal and right-handed,
             the hinges do not meet at the thrust site, a thrust gear is not [0, 0, 1, 0, 0, +-kappa]
-            with one common kappa, or the thrust gain is not 1.
+            with one common kappa, the thrust gain is not 1; or a spin hinge is not the thrust
+            axis turning the way its drag torque opposes, its motor is not a speed loop on it,
+            or some rotors spin and others do not.
     """
     data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
+    mujoco.mj_forward(model, data)  # kinematics and the mass matrix at qpos0
     core = _core_id(model)
     core_rot = data.xmat[core].reshape(3, 3)
 
@@ -452,6 +567,8 @@ def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
     push_act = np.array([lookup(act, f"push{i}") for i in rotors])
     servo_jnt = np.array([lookup(jnt, f"servo{i}") for i in rotors])
     push_jnt = np.array([lookup(jnt, f"push{i}") for i in rotors])
+    spin_jnt = np.array([mujoco.mj_name2id(model, jnt, f"spin{i}") for i in rotors])
+    motor_act = np.array([mujoco.mj_name2id(model, act, f"motor{i}") for i in rotors])
     site = np.array([lookup(mujoco.mjtObj.mjOBJ_SITE, f"thrust{i}") for i in rotors])
     kf_id = lookup(mujoco.mjtObj.mjOBJ_NUMERIC, "kf")
 
@@ -469,12 +586,17 @@ def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
     kappa = np.abs(gear[:, 5])
     if np.ptp(kappa) > 1e-12 * kappa.max() or kappa.min() == 0:
         raise ValueError(f"thrust reaction torques must share one kappa > 0, got {gear[:, 5]}")
+    spinning = spin_jnt >= 0
+    if spinning.any() and not spinning.all():
+        raise ValueError(f"only some rotors have a spin joint: {np.flatnonzero(spinning) + 1}")
+    if np.any(spinning != (motor_act >= 0)):
+        raise ValueError("every spin joint spin{i} needs its motor motor{i}, and only those")
 
     position = np.empty((n, 3))
     arm_rotation = np.empty((n, 3, 3))
     for k in range(n):
         site_pos = data.site_xpos[site[k]]
-        for j in (servo_jnt[k], push_jnt[k]):
+        for j in (servo_jnt[k], push_jnt[k], *([spin_jnt[k]] if spinning[k] else [])):
             offset = site_pos - data.xanchor[j]
             miss = offset - np.dot(offset, data.xaxis[j]) * data.xaxis[j]
             if np.linalg.norm(miss) > 1e-9:
@@ -482,21 +604,44 @@ def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
                     f"hinge {model.joint(j).name!r} misses site thrust{k + 1} by "
                     f"{np.linalg.norm(miss):.3g} m"
                 )
-        axes = np.column_stack(
-            [
-                data.xaxis[servo_jnt[k]],
-                data.xaxis[push_jnt[k]],
-                data.site_xmat[site[k]].reshape(3, 3)[:, 2],
-            ]
-        )
+        thrust_axis = data.site_xmat[site[k]].reshape(3, 3)[:, 2]
+        axes = np.column_stack([data.xaxis[servo_jnt[k]], data.xaxis[push_jnt[k]], thrust_axis])
         rot = core_rot.T @ axes
         if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-9 or np.linalg.det(rot) < 0:
             raise ValueError(
                 f"rotor {k + 1}: servo axis, push axis and thrust axis are not a right-handed "
                 f"orthonormal frame:\n{rot}"
             )
+        if spinning[k]:
+            # The spin joint turns the propeller the way its drag torque sigma kappa T z opposes:
+            # its axis is -sigma z, so rotor speeds are positive.
+            turn = float(np.dot(data.xaxis[spin_jnt[k]], thrust_axis))
+            if abs(turn + np.sign(gear[k, 5])) > 1e-9:
+                sign = -np.sign(gear[k, 5])
+                raise ValueError(
+                    f"spin{k + 1}: the axis must be the thrust axis times {sign:+.0f} (the drag "
+                    f"torque opposes the spin), got axis . z = {turn:.6g}")
+            body = model.site_bodyid[site[k]]
+            if model.jnt_bodyid[spin_jnt[k]] != body:
+                raise ValueError(f"site thrust{k + 1} must be on the spinning body of spin{k + 1}")
+            m = motor_act[k]
+            if (model.actuator_trntype[m] != mujoco.mjtTrn.mjTRN_JOINT
+                    or model.actuator_trnid[m, 0] != spin_jnt[k]):
+                raise ValueError(f"motor{k + 1} must act on joint spin{k + 1}")
         position[k] = core_rot.T @ (site_pos - data.xpos[core])
         arm_rotation[k] = rot
+
+    mass_matrix = _full_mass_matrix(model, data)
+    spin_dof = np.where(spinning, model.jnt_dofadr[np.maximum(spin_jnt, 0)], -1)
+    spin_inertia = np.where(spinning, np.diag(mass_matrix)[np.maximum(spin_dof, 0)], 0.0)
+    if spinning.all():
+        time_constant = np.array([_speed_time_constant(model, int(motor_act[k]),
+                                                       float(spin_inertia[k]))
+                                  for k in range(n)])
+    else:
+        time_constant = model.actuator_dynprm[thrust_act, 0].copy()
+    servo_torque, servo_speed = _servo_limits(model, servo_act, servo_jnt)
+    push_torque, push_speed = _servo_limits(model, push_act, push_jnt)
 
     return RotorGeometry(
         position=position,
@@ -505,21 +650,80 @@ def rotor_geometry(model: mujoco.MjModel) -> RotorGeometry:
         kappa=float(kappa[0]),
         kf=float(model.numeric_data[model.numeric_adr[kf_id]]),
         thrust_max=model.actuator_ctrlrange[thrust_act, 1].copy(),
-        time_constant=model.actuator_dynprm[thrust_act, 0].copy(),
+        time_constant=time_constant,
+        spin_inertia=spin_inertia,
         servo_range=model.jnt_range[servo_jnt].copy(),
         push_range=model.jnt_range[push_jnt].copy(),
+        servo_speed_limit=servo_speed,
+        push_speed_limit=push_speed,
+        servo_torque_limit=servo_torque,
+        push_torque_limit=push_torque,
         body_id=core,
         thrust_actuator_id=thrust_act,
         servo_actuator_id=servo_act,
         push_actuator_id=push_act,
+        motor_actuator_id=motor_act,
         servo_joint_id=servo_jnt,
         push_joint_id=push_jnt,
+        spin_joint_id=spin_jnt,
         servo_qposadr=model.jnt_qposadr[servo_jnt].copy(),
         push_qposadr=model.jnt_qposadr[push_jnt].copy(),
         servo_dofadr=model.jnt_dofadr[servo_jnt].copy(),
         push_dofadr=model.jnt_dofadr[push_jnt].copy(),
+        spin_dofadr=spin_dof,
         thrust_site_id=site,
     )
+
+
+def _speed_time_constant(model: mujoco.MjModel, motor: int, inertia: float) -> float:
+    """The rotor speed's first-order lag of a motor on a spin joint of the given inertia, s.
+
+    An integrating speed loop (``general``: dyntype integrator, act = the integral of the
+    commanded speed, gain kp, bias [0, -kp, -kv]) gives I s^2 + kv s + kp: its slow pole is the
+    lag, tau = 2 I / (kv - sqrt(kv^2 - 4 I kp)) (2 I / kv if the poles are complex). A
+    velocity servo (no dynamics, bias [0, 0, -kv]) gives tau = I / kv."""
+    name = model.actuator(motor).name
+    gain, bias = model.actuator_gainprm[motor], model.actuator_biasprm[motor]
+    fixed_affine = (model.actuator_gaintype[motor] == mujoco.mjtGain.mjGAIN_FIXED
+                    and model.actuator_biastype[motor] == mujoco.mjtBias.mjBIAS_AFFINE)
+    kv = -float(bias[2])
+    if fixed_affine and model.actuator_dyntype[motor] == mujoco.mjtDyn.mjDYN_INTEGRATOR:
+        kp = float(gain[0])
+        if not (kp > 0 and kv > 0 and abs(bias[1] + kp) <= 1e-12 * kp and bias[0] == 0):
+            raise ValueError(f"{name}: an integrating speed loop needs gain kp > 0 and bias "
+                             f"[0, -kp, -kv] with kv > 0, got gain {gain[0]}, bias {bias[:3]}")
+        disc = kv * kv - 4.0 * inertia * kp
+        return 2.0 * inertia / (kv - math.sqrt(disc)) if disc > 0 else 2.0 * inertia / kv
+    if fixed_affine and model.actuator_dyntype[motor] == mujoco.mjtDyn.mjDYN_NONE and kv > 0:
+        return inertia / kv
+    raise ValueError(f"{name}: the rotor motor must be a speed loop (an integrating one, or a "
+                     "velocity servo)")
+
+
+def _servo_limits(model: mujoco.MjModel, actuators: np.ndarray,
+                  joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stall torque (N m) and no-load speed (rad/s) of hinge servos, shapes (n,), from MuJoCo's
+    own actuator forces: at rest (qpos0, act and ctrl 0) with the hinge turned 10 and 20 rad
+    away from the command (equal torques: the servo is at its limit) and at 10 rad with the
+    hinge moving at 1 rad/s towards the command. A limited servo's torque falls on the line
+    tau_stall (1 - w / w_noload); inf where the torque is unlimited (it grows with the error)
+    or does not fall with the speed."""
+    data = mujoco.MjData(model)
+    qadr, dadr = model.jnt_qposadr[joints], model.jnt_dofadr[joints]
+    force = []
+    for error, speed in ((10.0, 0.0), (20.0, 0.0), (10.0, 1.0)):
+        mujoco.mj_resetData(model, data)
+        data.qpos[qadr] -= error
+        data.qvel[dadr] = speed
+        mujoco.mj_forward(model, data)
+        force.append(data.actuator_force[actuators].copy())
+    stall, double, moving = force
+    limited = np.abs(double - stall) <= 1e-9 * np.abs(stall)
+    slope = stall - moving  # N m per rad/s
+    torque = np.where(limited, stall, np.inf)
+    with np.errstate(divide="ignore"):
+        speed = np.where(limited & (slope > 1e-12 * np.abs(stall)), stall / slope, np.inf)
+    return torque, speed
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
