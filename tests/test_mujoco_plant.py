@@ -42,7 +42,8 @@ CROSS_CHECK_S = 2.0
 
 @pytest.fixture(scope="module")
 def massless_scene() -> mujoco.MjModel:
-    return load_model(massless_tilt=True, scene=True)
+    """The ideal variant (massless tilt groups, no spin inertia): the paper's rigid body."""
+    return load_model(variant="ideal", scene=True)
 
 
 def excitation(t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -92,8 +93,9 @@ def fly_both(plant: MujocoPlant, duration: float) -> dict[str, float]:
 def test_cross_check_against_paper_plant(
     massless_scene: mujoco.MjModel, uncertainty: Uncertainty
 ) -> None:
-    """Massless tilt, ideal body wrench, damping of Tables 1/2 on; with constant inertia
-    and with the time-varying inertia of Table 1 (both plants: frozen inertia)."""
+    """The ideal variant (massless tilt, no spin inertia), ideal body wrench, damping of
+    Tables 1/2 on; with constant inertia and with the time-varying inertia of Table 1 (both
+    plants: frozen inertia)."""
     plant = MujocoPlant(massless_scene, uncertainty=uncertainty)
     worst = fly_both(plant, CROSS_CHECK_S)
     assert worst["attitude"] > 0.6  # a rich manoeuvre, not a hover
@@ -105,8 +107,9 @@ def test_cross_check_against_paper_plant(
 
 
 def test_cross_check_with_massive_rotor_groups() -> None:
-    """The default model in ideal-wrench mode (gimbals held at zero by their servos) is the same
-    rigid body: the time-varying inertia written to the core gives the vehicle I_v(t)."""
+    """The realistic model in ideal-wrench mode (gimbals held at zero by their servos,
+    propellers stopped) is the same rigid body: the time-varying inertia written to the core
+    gives the vehicle I_v(t)."""
     plant = MujocoPlant()
     worst = fly_both(plant, 1.0)
     assert worst["eta"] < TIGHT_ETA and worst["xi"] < TIGHT_XI
@@ -250,9 +253,9 @@ def test_inertia_variation_needs_principal_axes() -> None:
 # Actuator mode
 
 
-@pytest.mark.parametrize("massless", [False, True], ids=["default", "massless"])
-def test_hover_command_keeps_the_vehicle_at_rest(massless: bool) -> None:
-    plant = MujocoPlant(massless_tilt=massless)
+@pytest.mark.parametrize("variant", ["realistic", "ideal"])
+def test_hover_command_keeps_the_vehicle_at_rest(variant: str) -> None:
+    plant = MujocoPlant(variant=variant)
     start = plant.reset()
     hover = plant.hover_command()
     np.testing.assert_allclose(
@@ -264,7 +267,11 @@ def test_hover_command_keeps_the_vehicle_at_rest(massless: bool) -> None:
     for _ in range(1000):
         state = plant.step(hover)
     assert state.t == pytest.approx(1.0)
-    assert np.abs(plant.data.qvel).max() < 1e-9
+    spins = plant.geometry.spin_dofadr[plant.geometry.spin_dofadr >= 0]
+    still = np.delete(plant.data.qvel, spins)  # every dof but the spinning propellers'
+    assert np.abs(still).max() < 1e-9
+    np.testing.assert_allclose(plant.data.qvel[spins], hover.rotor_speed[: len(spins)],
+                               rtol=1e-12)
     assert np.abs(state.xi - start.xi).max() < 1e-9
     assert np.abs(state.eta).max() < 1e-9
     assert np.abs(plant.data.qacc).max() < 1e-6
@@ -293,19 +300,27 @@ def test_achieved_wrench_matches_qfrc_actuator() -> None:
         np.testing.assert_allclose(plant.achieved_wrench(), expected, rtol=1e-9, atol=1e-9)
 
 
-def test_actuator_command_reaches_the_actuators() -> None:
-    plant = MujocoPlant()
+@pytest.mark.parametrize("variant", ["realistic", "ideal"])
+def test_actuator_command_reaches_the_actuators(variant: str) -> None:
+    plant = MujocoPlant(variant=variant)
     geometry = plant.geometry
     speed = np.array([500.0, 900.0, 1300.0, 0.0])  # 1300 rad/s is above the limit: clipped
     servo, push = np.array([0.1, -0.2, 0.3, -2.0]), np.array([-0.4, 0.5, 0.0, 0.2])
+    before = plant.thrust  # realistic: the thrust of the spin speeds at the step's start
     plant.step(ActuatorCommand(servo, push, speed))
     ctrl = plant.data.ctrl
-    np.testing.assert_allclose(
-        ctrl[geometry.thrust_actuator_id],
-        np.minimum(geometry.kf * speed**2, geometry.thrust_max),
-        rtol=1e-15,
-    )
-    assert ctrl[geometry.thrust_actuator_id[2]] == geometry.thrust_max[2]
+    if variant == "realistic":  # the speeds to the motors (MuJoCo clamps them to ctrlrange)
+        np.testing.assert_array_equal(ctrl[geometry.motor_actuator_id], speed)
+        np.testing.assert_array_equal(ctrl[geometry.thrust_actuator_id], before)
+        np.testing.assert_allclose(before, geometry.kf * plant.hover_command().rotor_speed**2,
+                                   rtol=1e-15)
+    else:
+        np.testing.assert_allclose(
+            ctrl[geometry.thrust_actuator_id],
+            np.minimum(geometry.kf * speed**2, geometry.thrust_max),
+            rtol=1e-15,
+        )
+        assert ctrl[geometry.thrust_actuator_id[2]] == geometry.thrust_max[2]
     np.testing.assert_array_equal(ctrl[geometry.servo_actuator_id], servo)
     np.testing.assert_array_equal(ctrl[geometry.push_actuator_id], push)
     # The servos move towards their commands (MuJoCo clamps -2.0 to -pi/2).
@@ -587,7 +602,9 @@ def test_reproduces_the_recorded_reference(recorded, scenario: str, fast: bool) 
 def test_fast_path_is_in_use() -> None:
     plant = MujocoPlant()
     assert plant.model is not plant.render_model
-    assert plant.model.ngeom == 10 and plant.render_model.ngeom == 36
+    render = plant.render_model
+    colliding = np.count_nonzero((render.geom_contype != 0) | (render.geom_conaffinity != 0))
+    assert plant.model.ngeom == colliding == 10 < render.ngeom
     assert plant.contact_gating
     for _ in range(20):
         plant.step(plant.hover_command())

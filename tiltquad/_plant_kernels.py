@@ -41,8 +41,19 @@ STRICT = 65  # 1.0: any new warning fails the step
 BADQPOS = 66  # (3) indices of the divergence warnings in data.warning
 NPLANE = 69  # contact gating: number of floor planes; -1: contacts always on
 CLEARANCE = 70  # bounding radius of the vehicle's collision geoms + margins + slack, m
-PLANES = 71  # 4 per plane: unit normal (3, world), offset (n . x of a point on the plane)
-SIZE = PLANES  # + 4 * planes
+KF = 71  # thrust coefficient k_f, N / (rad/s)^2
+NSPIN = 72  # rotors whose thrust follows their spin joint's speed (0 without spin joints)
+ROTORS = 73  # offset in work of the rotor table (`set_controls`' rotor, a view of work)
+PLANES = 74  # 4 per plane: unit normal (3, world), offset (n . x of a point on the plane)
+SIZE = PLANES  # + 4 * planes, then the rotor table (ROTOR_COLS per rotor)
+
+# The rotor table (n, ROTOR_COLS): T_max, alive, stuck servo / push angle, ctrl indices of
+# thrust{i}, servo{i}, push{i}, motor{i} (-1: none), the spin joint's qvel index relative to
+# the free joint's first dof (-1: none), and the thrust from the spin speed (N). It is a view
+# of work, so that after_step (which gets work) refreshes the thrust that set_controls (which
+# gets the table) writes: the compiled flight loop (tiltquad._flight) calls both.
+ROTOR_COLS = 10
+MOTOR_COL, SPIN_COL, THRUST_COL = 7, 8, 9
 
 # after_step status codes
 OK = 0
@@ -105,9 +116,12 @@ def set_controls(ctrl, servo, push, speed, rotor, kf):
     """Write one actuator command to ``ctrl``; returns (and writes nothing) 2 if a length is
     not the number of rotors n, 1 if any servo, push or speed value is not finite, else 0.
 
-    rotor (n, 7) per rotor: T_max, alive (1.0 / 0.0 after fail_rotor), stuck servo angle and
-    stuck push angle (NaN: not stuck), ctrl index of thrust{i}, servo{i}, push{i}. Thrust
-    k_f w^2 clipped to T_max (0 for a failed rotor); a stuck hinge gets its held angle.
+    rotor (n, ROTOR_COLS): the rotor table (see ROTOR_COLS; alive is 1.0, 0.0 after
+    fail_rotor; a stuck angle NaN: not stuck). A stuck hinge gets its held angle. Without a
+    motor (the ideal variant) the thrust k_f w^2 clipped to T_max (0 for a failed rotor) goes to
+    the lagged thrust actuator. With a motor (realistic) the speed w goes to the motor (0 for
+    a failed rotor) and the thrust actuator gets the thrust of the spin speed the last physics
+    step ended with (THRUST_COL, kept by `rotor_thrusts`).
     """
     n = rotor.shape[0]
     if servo.shape[0] != n or push.shape[0] != n or speed.shape[0] != n:
@@ -118,9 +132,14 @@ def set_controls(ctrl, servo, push, speed, rotor, kf):
             return 1
     for i in range(n):
         w = speed[i]
-        thrust = min(kf * w * w, rotor[i, 0])
-        if rotor[i, 1] == 0.0:
-            thrust = 0.0
+        motor = int(rotor[i, MOTOR_COL])
+        if motor >= 0:
+            ctrl[motor] = w if rotor[i, 1] != 0.0 else 0.0
+            thrust = rotor[i, THRUST_COL]
+        else:
+            thrust = min(kf * w * w, rotor[i, 0])
+            if rotor[i, 1] == 0.0:
+                thrust = 0.0
         a = servo[i] if math.isnan(rotor[i, 2]) else rotor[i, 2]
         b = push[i] if math.isnan(rotor[i, 3]) else rotor[i, 3]
         ctrl[int(rotor[i, 4])] = thrust
@@ -130,12 +149,29 @@ def set_controls(ctrl, servo, push, speed, rotor, kf):
 
 
 @njit(cache=True)
+def rotor_thrusts(qvel, work):
+    """The thrust of each spinning rotor from its spin joint's speed, T = k_f w^2 clipped to
+    [0, T_max] (0 for a failed rotor), into the rotor table's THRUST_COL (work[NSPIN] rotors;
+    none without spin joints). qvel: from the free joint's first dof to the end."""
+    kf = work[KF]
+    base = int(work[ROTORS])
+    for i in range(int(work[NSPIN])):
+        j = base + ROTOR_COLS * i
+        w = qvel[int(work[j + SPIN_COL])]
+        thrust = min(kf * w * w, work[j])
+        if work[j + 1] == 0.0:
+            thrust = 0.0
+        work[j + THRUST_COL] = thrust
+
+
+@njit(cache=True)
 def before_step(qpos, qvel, xfrc, inertia, work):
     """`MujocoPlant.update_applied_forces` for the coming physics step [t, t + h]: writes
     ``xfrc`` (the core's xfrc_applied row) and, if the inertia varies, ``inertia`` (the core's
     body_inertia row), saves qvel in VEL0; returns `contact_needed` for the step.
 
-    qpos (7,), qvel (6,): the free joint's. The formulas: `MujocoPlant.update_applied_forces`.
+    qpos (7,): the free joint's; qvel: from its first dof on (the first 6 are read). The formulas:
+    `MujocoPlant.update_applied_forces`.
     """
     h = work[H]
     half = 0.5 * h
@@ -233,8 +269,10 @@ def after_step(qpos, qvel, warnings, work, out):
     """Check a physics step that just ran and record it: returns DIVERGED_STATUS if MuJoCo
     reported a bad qpos/qvel/qacc (it then resets the data) or qvel is not finite,
     NEW_WARNING in strict mode after any new warning, else OK; then (OK only) counts the step,
-    stores the acceleration (qvel - VEL0) / h and the state vectors in ``out`` (15,).
+    stores the acceleration (qvel - VEL0) / h and the state vectors in ``out`` (15,) and the
+    spinning rotors' thrusts (`rotor_thrusts`).
 
+    qvel: from the free joint's first dof to the end (the spin joints' speeds included).
     warnings: ``data.warning.number``.
     """
     b0, b1, b2, b3, b4, b5 = qvel[0], qvel[1], qvel[2], qvel[3], qvel[4], qvel[5]
@@ -257,4 +295,5 @@ def after_step(qpos, qvel, warnings, work, out):
     work[ACC + 4] = (b4 - work[VEL0 + 4]) * inv_h
     work[ACC + 5] = (b5 - work[VEL0 + 5]) * inv_h
     state_values(qpos, qvel, out)
+    rotor_thrusts(qvel, work)
     return OK

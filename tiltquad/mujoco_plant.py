@@ -26,19 +26,23 @@ only every control step.
 
 Two command modes (`MujocoPlant.step`):
 
-* `ActuatorCommand` (servo angles, push angles, rotor speeds): written to the position actuators
-  ``servo{i}``, ``push{i}`` and, as thrust k_f omega^2 clipped to [0, T_max], to the lagged rotor
-  actuators ``thrust{i}``. The real vehicle: servo dynamics, rotor lag, moving rotor groups.
+* `ActuatorCommand` (servo angles, push angles, rotor speeds): the angles go to the servo actuators
+  ``servo{i}``, ``push{i}``. Realistic variant: the speeds go to the rotor motors ``motor{i}``
+  (their speed loops carry the lag) and, before every control step, each thrust actuator
+  ``thrust{i}`` gets k_f w^2 of its propeller's actual spin speed w (MuJoCo cannot compute it,
+  docs/model.md); ideal variant: the thrust k_f omega^2 of the commanded speed, clipped to
+  [0, T_max], goes to the lagged thrust actuators. The real vehicle: servo dynamics and limits,
+  rotor lag, moving rotor groups, spinning propellers.
 * `tiltquad.state.Wrench` (body force u and body torque tau_b about the centre of mass): an ideal
   body wrench added to the damping in ``xfrc_applied``; all thrusts (commands and activations)
-  are zero and the gimbals are held at zero tilt by their servos. For cross-checks against
-  `PaperPlant` and for controller development without allocation.
+  are zero, the propellers stopped, and the gimbals are held at zero tilt by their servos. For
+  cross-checks against `PaperPlant` and for controller development without allocation.
 
 Faults (`tiltquad.faults`, driven by `tiltquad.sim.simulate`): `MujocoPlant.fail_rotor` forces a
-rotor's thrust command and lagged thrust to 0 from now on, `MujocoPlant.stick_joint` holds a
-hinge's position command at the angle the joint has now, and `MujocoPlant.set_external_force`
-adds a world-frame force at the core's centre of mass (a gust) to ``xfrc_applied`` at every
-physics substep. `reset` clears them all. No command reaches ``data.ctrl`` unless it is finite
+rotor's thrust command and thrust to 0 from now on (and stops its motor),
+`MujocoPlant.stick_joint` holds a hinge's position command at the angle the joint has now, and
+`MujocoPlant.set_external_force` adds a world-frame force at the core's centre of mass (a gust)
+to ``xfrc_applied`` at every physics substep. `reset` clears them all. No command reaches ``data.ctrl`` unless it is finite
 (`ValueError` naming the field otherwise).
 
 Invalid physics raises `PhysicsError` (as dm_control does): MuJoCo resets the data when qpos,
@@ -127,7 +131,8 @@ class ActuatorCommand:
             ctrlrange [-pi/2, pi/2]).
         push: push hinge angles beta_i, shape (n,), rad (clamped likewise).
         rotor_speed: rotor speeds omega_i >= 0, shape (n,), rad/s; the plant commands the
-            thrust k_f omega_i^2, clipped to [0, T_max].
+            thrust k_f omega_i^2, clipped to [0, T_max] (ideal variant), or the speeds go to the
+            rotor motors (realistic).
 
     The arrays are copied to read-only float arrays.
 
@@ -278,8 +283,8 @@ def _floor_planes(m: mujoco.MjModel, core: int) -> tuple[list[np.ndarray], float
     each as (unit normal, offset n . p), world frame, and the clearance (bounding radius of
     the vehicle's collision geoms + the largest margin + `CONTACT_SLACK`), m. None when
     contacts cannot be gated: explicit contact pairs, flexes, vehicle geoms of different
-    bodies that may collide with each other, another moving body that collides, or anything
-    but a static plane that the vehicle may collide with."""
+    bodies that may collide with each other (not excluded by the model), another moving body
+    that collides, or anything but a static plane that the vehicle may collide with."""
     if m.npair or m.nflex:
         return None
     contype, conaffinity = m.geom_contype, m.geom_conaffinity
@@ -291,9 +296,18 @@ def _floor_planes(m: mujoco.MjModel, core: int) -> tuple[list[np.ndarray], float
     def compatible(a: int, b: int) -> bool:
         return bool((contype[a] & conaffinity[b]) or (contype[b] & conaffinity[a]))
 
+    # Body pairs the model's <contact><exclude> takes out of collision detection (MuJoCo's
+    # signature: the smaller body id in the high 16 bits).
+    excluded = {int(x) for x in m.exclude_signature}
+
+    def excluded_pair(a: int, b: int) -> bool:
+        lo, hi = sorted((int(m.geom_bodyid[a]), int(m.geom_bodyid[b])))
+        return ((lo << 16) + hi) in excluded
+
     for i, a in enumerate(vehicle):
         for b in vehicle[i + 1 :]:
-            if m.geom_bodyid[a] != m.geom_bodyid[b] and compatible(a, b):
+            if (m.geom_bodyid[a] != m.geom_bodyid[b] and compatible(a, b)
+                    and not excluded_pair(a, b)):
                 return None
     data = mujoco.MjData(m)
     mujoco.mj_kinematics(m, data)
@@ -323,10 +337,14 @@ class MujocoPlant:
     Args:
         model: a compiled tiltquad model; the plant steps it (``plant.model is model``) and
             owns it from now on (it writes ``body_inertia`` of the core), unless
-            ``physics_only=True``. Default: ``load_model(massless_tilt=massless_tilt,
-            scene=scene)`` and its physics-only twin.
-        massless_tilt: load the variant whose tilt assemblies carry no mass (for the cross-check
-            against `PaperPlant`). Only with ``model=None``.
+            ``physics_only=True``. Default: ``load_model(variant=variant, scene=scene)`` and its
+            physics-only twin.
+        variant: the model variant the plant loads (`tiltquad.model.VARIANTS`): ``"realistic"``
+            (default) or ``"ideal"`` (massless tilt groups, no spin inertia, linear servos, the
+            lag on the thrust: for the cross-check against `PaperPlant`). Only with
+            ``model=None``.
+        massless_tilt: the former name of ``variant="ideal"`` (True) / ``"realistic"`` (False).
+            Only with ``model=None``.
         uncertainty: the true time-varying damping and inertia; default Tables 1 and 2.
             ``Uncertainty.constant_inertia()`` keeps the inertia at its nominal value (no
             ``body_inertia`` writes), ``Uncertainty.none()`` also removes the damping.
@@ -377,17 +395,18 @@ class MujocoPlant:
             `tiltquad.model.load_model`); ``xi0`` or ``eta0`` is not real numbers.
         ValueError: ``xi0`` or ``eta0`` is not of shape (3,) or not finite (before anything
             is loaded); dt is not a positive integer multiple of the timestep (the message
-            names both); ``model`` given together with ``massless_tilt=True`` (``scene`` is
-            ignored then); the model has no free joint on the core; the inertia varies but the
-            core body's inertia is not diagonal in its frame or the body is "simple" (runtime
-            inertia writes ignored).
+            names both); ``model`` given together with ``variant`` or ``massless_tilt``
+            (``scene`` is ignored then), an unknown variant; the model has no free joint on the
+            core; the inertia varies but the core body's inertia is not diagonal in its frame or
+            the body is "simple" (runtime inertia writes ignored).
     """
 
     def __init__(
         self,
         model: mujoco.MjModel | None = None,
         *,
-        massless_tilt: bool = False,
+        variant: str | None = None,
+        massless_tilt: bool | None = None,
         uncertainty: Uncertainty | None = None,
         dt: float = 1e-3,
         scene: bool = True,
@@ -407,11 +426,11 @@ class MujocoPlant:
         if physics_only is None:
             physics_only = model is None
         if model is None:
-            model = load_model(massless_tilt=massless_tilt, scene=scene)
-        elif massless_tilt:
+            model = load_model(variant=variant, massless_tilt=massless_tilt, scene=scene)
+        elif massless_tilt or variant is not None:
             raise ValueError(
-                "massless_tilt applies only when the plant loads the model (model=None); "
-                "pass load_model(massless_tilt=True) instead"
+                "variant and massless_tilt apply only when the plant loads the model "
+                "(model=None); pass load_model(variant=...) instead"
             )
         self.render_model = model
         twin = physics_model(model) if physics_only else None
@@ -458,25 +477,48 @@ class MujocoPlant:
         self._thrust_act = _slice_or_index(geo.thrust_actuator_id)
         self._servo_act = _slice_or_index(geo.servo_actuator_id)
         self._push_act = _slice_or_index(geo.push_actuator_id)
+        # Realistic variant: the propellers spin, the motors carry the lag and the thrust
+        # follows from the spin speed (kern.rotor_thrusts); ideal: the thrust actuator's
+        # activation is the lagged thrust.
+        self._spinning = spinning = geo.spinning
         actadr = m.actuator_actadr[geo.thrust_actuator_id]
-        if np.any(actadr < 0):
-            raise ValueError("every thrust actuator must have an activation (the rotor lag)")
+        if not spinning and np.any(actadr < 0):
+            raise ValueError("every thrust actuator must have an activation (the rotor lag) when "
+                             "the propellers do not spin")
         self._thrust_actadr = _slice_or_index(actadr)
+        if spinning:
+            if vadr != 0 or qadr != 0:
+                raise ValueError(f"the free joint of {CORE_BODY!r} must come first in qpos and "
+                                 "qvel (the plant reads the spin speeds after it)")
+            motor = geo.motor_actuator_id
+            self._motor_act = _slice_or_index(motor)
+            self._motor_actadr = m.actuator_actadr[motor].copy()
+            self._spin_dofadr = geo.spin_dofadr.copy()
+            self._spin_qposadr = m.jnt_qposadr[geo.spin_joint_id].copy()
+            # The motor's torque at speed w and setpoint act (spin angle 0), gain * act + bias:
+            # solved for act in `reset` (torque = the drag kappa T at hover).
+            self._motor_gain = m.actuator_gainprm[motor, 0].copy()
+            self._motor_bias = m.actuator_biasprm[motor, :3].copy()
         self._servo_qposadr = geo.servo_qposadr.copy()
         self._push_qposadr = geo.push_qposadr.copy()
         self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
         self._vehicle_geom = m.body_rootid[m.geom_bodyid] == core
-        # Per rotor, for kern.set_controls: T_max, alive, stuck servo / push angle (NaN: not
-        # stuck), ctrl indices of thrust{i}, servo{i}, push{i}.
-        self._rotor = np.empty((n, 7))
-        self._rotor[:, 0] = self._thrust_max
-        self._rotor[:, 4] = geo.thrust_actuator_id
-        self._rotor[:, 5] = geo.servo_actuator_id
-        self._rotor[:, 6] = geo.push_actuator_id
+        # Per rotor, for kern.set_controls (the table's columns: kern.ROTOR_COLS): T_max,
+        # alive, stuck servo / push angle (NaN: not stuck), ctrl indices of thrust{i},
+        # servo{i}, push{i}, motor{i} (-1: none), the spin dof after the free joint's first
+        # (-1: none), the thrust of the spin speed. Moved into the kernels' work vector below.
+        rotor = np.empty((n, kern.ROTOR_COLS))
+        rotor[:, 0] = self._thrust_max
+        rotor[:, 4] = geo.thrust_actuator_id
+        rotor[:, 5] = geo.servo_actuator_id
+        rotor[:, 6] = geo.push_actuator_id
+        rotor[:, kern.MOTOR_COL] = geo.motor_actuator_id if spinning else -1
+        rotor[:, kern.SPIN_COL] = geo.spin_dofadr - vadr if spinning else -1
+        rotor[:, kern.THRUST_COL] = 0.0
 
         # Cached views into MjData / MjModel for the hot path.
         self._qpos_free = d.qpos[qadr : qadr + 7]
-        self._qvel_free = d.qvel[vadr : vadr + 6]
+        self._qvel_free = d.qvel[vadr:]  # the free joint's 6 dofs and, after them, the spins
         self._quat_view = d.qpos[qadr + 3 : qadr + 7]
         self._xfrc = d.xfrc_applied[core]
         self._core_inertia_view = m.body_inertia[core]
@@ -485,7 +527,8 @@ class MujocoPlant:
         views = [(d.qpos, geo.servo_qposadr), (d.qpos, geo.push_qposadr), (d.act, actadr),
                  (d.ctrl, geo.thrust_actuator_id)]
         self._servo_view, self._push_view, self._thrust_view, self._thrust_ctrl_view = (
-            array[index] if isinstance(index := _slice_or_index(i), slice) else None
+            array[index] if isinstance(index := _slice_or_index(i), slice) and not (
+                array is d.act and spinning) else None
             for array, i in views
         )
 
@@ -516,7 +559,8 @@ class MujocoPlant:
 
         # Parameters and scratch of the compiled kernels (tiltquad._plant_kernels).
         planes = gating[0] if gating is not None else []
-        w = np.zeros(kern.SIZE + 4 * len(planes))
+        rotors = kern.SIZE + 4 * len(planes)  # the rotor table after the planes
+        w = np.zeros(rotors + kern.ROTOR_COLS * n)
         w[kern.H] = h
         w[kern.GDAMP : kern.GDAMP + 12] = np.ravel(_columns(unc.rot_damping))
         w[kern.DDAMP : kern.DDAMP + 12] = np.ravel(_columns(unc.trans_damping))
@@ -530,6 +574,13 @@ class MujocoPlant:
         w[kern.CLEARANCE] = gating[1] if gating is not None else 0.0
         for k, plane in enumerate(planes):
             w[kern.PLANES + 4 * k : kern.PLANES + 4 * k + 4] = plane
+        w[kern.KF] = geo.kf
+        w[kern.NSPIN] = n if spinning else 0
+        w[kern.ROTORS] = rotors
+        w[rotors:] = rotor.ravel()
+        self._rotor = w[rotors:].reshape(n, kern.ROTOR_COLS)  # a view: kern.ROTOR_COLS
+        # The thrust column's flat indices in w (the compiled flight loop logs the thrust there).
+        self._thrust_work = rotors + kern.ROTOR_COLS * np.arange(n) + kern.THRUST_COL
         self._work = w
         self._out = np.empty(15)
 
@@ -550,13 +601,27 @@ class MujocoPlant:
         q = self._root_qposadr
         d.qpos[q : q + 3] = self._x0
         d.qpos[q + 3 : q + 7] = self._quat0
-        d.ctrl[self._thrust_act] = self._hover_thrust
-        d.act[self._thrust_actadr] = self._hover_thrust
-        self._rotor_speed = np.full(self._n, math.sqrt(self._hover_thrust / self._kf))
+        speed = math.sqrt(self._hover_thrust / self._kf)
+        if self._spinning:
+            # Spinning at hover speed, each speed loop settled: the motor's torque
+            # gain * act + bias[0] + bias[2] w balances the drag kappa k_f w^2 (spin angle 0).
+            thrust = self._kf * speed * speed
+            drag = self.geometry.kappa * thrust
+            d.qvel[self._spin_dofadr] = speed
+            d.ctrl[self._motor_act] = speed
+            d.act[self._motor_actadr] = (
+                (drag - self._motor_bias[:, 0] - self._motor_bias[:, 2] * speed)
+                / self._motor_gain)
+            d.ctrl[self._thrust_act] = thrust
+        else:
+            d.ctrl[self._thrust_act] = self._hover_thrust
+            d.act[self._thrust_actadr] = self._hover_thrust
+        self._rotor_speed = np.full(self._n, speed)
         w[kern.STEPS] = 0.0
         w[kern.ACC : kern.ACC + 6] = 0.0
         w[kern.WRENCH : kern.WRENCH + 6] = 0.0
         w[kern.GUST : kern.GUST + 3] = 0.0
+        w[kern.NSPIN] = self._n if self._spinning else 0
         self._rotor[:, 1] = 1.0
         self._rotor[:, 2:4] = np.nan
         self.forward()
@@ -581,6 +646,7 @@ class MujocoPlant:
         if need != self._collide:
             self._set_collide(bool(need))
         mujoco.mj_forward(self.model, self.data)
+        kern.rotor_thrusts(self._qvel_free, self._work)  # of the spin speeds now
 
     def _set_collide(self, on: bool) -> None:
         flags = self._opt.disableflags
@@ -611,8 +677,10 @@ class MujocoPlant:
 
     def fail_rotor(self, index: int) -> None:
         """Rotor ``index`` (0-based; MJCF ``thrust{index+1}``) produces no thrust from now on:
-        its thrust command and its lagged thrust (the activation) are set to 0 at once and every
-        later command's thrust for it is replaced by 0. Cleared by `reset`.
+        its thrust command and its thrust (the lagged activation, or the thrust of the spin
+        speed) are set to 0 at once and every later command's thrust for it is replaced by 0;
+        a spinning propeller's motor is commanded to stop (its speed loop brakes it). Cleared
+        by `reset`.
 
         Raises:
             ValueError: ``index`` is not a rotor index 0..n-1.
@@ -623,14 +691,18 @@ class MujocoPlant:
         self._rotor[i, 1] = 0.0
         d = self.data
         d.ctrl[int(self.geometry.thrust_actuator_id[i])] = 0.0
-        d.act[int(self.model.actuator_actadr[self.geometry.thrust_actuator_id[i]])] = 0.0
+        if self._spinning:
+            self._rotor[i, kern.THRUST_COL] = 0.0
+            d.ctrl[int(self.geometry.motor_actuator_id[i])] = 0.0
+        else:
+            d.act[int(self.model.actuator_actadr[self.geometry.thrust_actuator_id[i]])] = 0.0
         speed = np.array(self._rotor_speed, dtype=float)
         speed[i] = 0.0
         self._rotor_speed = speed
 
     def stick_joint(self, name: str) -> float:
         """Hinge ``name`` (``"servo{i}"`` or ``"push{i}"``, 1-based) holds the angle it has now:
-        its position actuator's command is set to the measured joint angle and every later
+        its servo's command is set to the measured joint angle and every later
         command for it is replaced by that angle. Cleared by `reset`. Returns the angle, rad.
 
         Raises:
@@ -791,14 +863,21 @@ class MujocoPlant:
     def _compiled_args(self, mj_step: int | None) -> tuple:
         """The plant's part of `tiltquad._flight.fly_chunk`'s arguments: the MuJoCo views
         it reads and writes, the ``work`` vector, ``mj_step``'s address and the addresses of
-        ``model`` and ``data``."""
+        ``model`` and ``data``. The loop reads the thrust log from its second entry (``act``
+        there) at its sixth (the thrust indices)."""
         d = self.data
         index = np.int64
-        return (d.qpos, d.act, self._root_qposadr + 3,
+        # The loop logs the thrust as thrust_source[thrust_index]: the activations (ideal
+        # variant) or the rotor table's thrust column in the work vector (realistic).
+        if self._spinning:
+            thrust_source, thrust_index = self._work, self._thrust_work
+        else:
+            thrust_source = d.act
+            thrust_index = self.model.actuator_actadr[self.geometry.thrust_actuator_id]
+        return (d.qpos, thrust_source, self._root_qposadr + 3,
                 np.asarray(self.geometry.servo_qposadr, dtype=index),
                 np.asarray(self.geometry.push_qposadr, dtype=index),
-                np.asarray(self.model.actuator_actadr[self.geometry.thrust_actuator_id],
-                           dtype=index),
+                np.asarray(thrust_index, dtype=index),
                 self._ctrl, self._rotor, float(self._kf), mj_step, self.model._address,
                 d._address, int(self.n_substeps), self._qpos_free, self._qvel_free, self._xfrc,
                 self._core_inertia_view, self._work, self._warning_count)
@@ -851,7 +930,14 @@ class MujocoPlant:
         if self._mode != "wrench":
             d = self.data
             d.ctrl[self._thrust_act] = 0.0
-            d.act[self._thrust_actadr] = 0.0
+            if self._spinning:  # propellers stopped, motors off (setpoint = angle: no torque)
+                d.ctrl[self._motor_act] = 0.0
+                d.qvel[self._spin_dofadr] = 0.0
+                d.act[self._motor_actadr] = d.qpos[self._spin_qposadr]
+                self._rotor[:, kern.THRUST_COL] = 0.0
+                self._work[kern.NSPIN] = 0  # the thrust stays 0 (not k_f w^2 of any drift)
+            else:
+                d.act[self._thrust_actadr] = 0.0
             d.ctrl[self._servo_act] = 0.0
             d.ctrl[self._push_act] = 0.0
             self._rotor_speed = np.zeros(self._n)
@@ -876,6 +962,7 @@ class MujocoPlant:
         if self._mode != "actuator":
             self._wrench = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             self._work[kern.WRENCH : kern.WRENCH + 6] = 0.0
+            self._work[kern.NSPIN] = self._n if self._spinning else 0
             self._mode = "actuator"
 
     def _refuse(self, command: ActuatorCommand, servo: np.ndarray, push: np.ndarray,
@@ -931,7 +1018,10 @@ class MujocoPlant:
 
     @property
     def thrust(self) -> np.ndarray:
-        """Actual rotor thrusts (the lagged actuator activations), (n,), N."""
+        """Actual rotor thrusts, (n,), N: k_f w^2 of the spin speeds w (realistic variant; the
+        thrust the next physics step applies) or the lagged actuator activations (ideal)."""
+        if self._spinning:
+            return self._rotor[:, kern.THRUST_COL].copy()
         return _read(self._thrust_view, self.data.act, self._thrust_actadr)
 
     @property
