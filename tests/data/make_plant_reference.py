@@ -1,11 +1,10 @@
 """Record ``plant_reference.npz``: MujocoPlant trajectories for the fast-path regression test
 (``tests/test_mujoco_plant.py::test_reproduces_the_recorded_reference``).
 
-Recorded once with the plant as it was before its physics-only twin, contact gating and
-compiled kernels (git revision 37eb52a: the complete model with every visual geom, contacts
-always on, the pure-Python hot path). Re-running this
-script records the *current* plant: only do that on purpose, after a deliberate change of the
-physics, and say so in the commit.
+Re-running this script records the *current* plant: only do that on purpose, after a
+deliberate change of the physics or the model, and say so in the commit. The recording in the
+repository is of the realistic vehicle (models/tiltquad.xml) and, for ``wrench``, the ideal
+variant.
 
     PYTHONPATH=. python tests/data/make_plant_reference.py
     PYTHONPATH=. python tests/data/make_plant_reference.py --sensitivity
@@ -58,7 +57,7 @@ def make_plant(name: str, **options) -> MujocoPlant:
         return MujocoPlant(xi0=np.array([0.1, -0.2, -1.05]), eta0=np.array([0.5, -0.3, 0.2]),
                            **options)
     if name == "wrench":
-        return MujocoPlant(massless_tilt=True, uncertainty=Uncertainty(), dt=2e-3, **options)
+        return MujocoPlant(variant="ideal", uncertainty=Uncertainty(), dt=2e-3, **options)
     raise ValueError(name)
 
 
@@ -198,18 +197,11 @@ def record_flight_commands() -> np.ndarray:
     from tiltquad.sim import simulate
 
     plant = MujocoPlant()
-    sent = []
-    step = plant.step
-
-    def recording_step(command):
-        sent.append(np.concatenate([command.servo, command.push, command.rotor_speed]))
-        return step(command)
-
-    plant.step = recording_step
     log = simulate(plant, make_controller("aftnc", plant.params), 2.0,
                    allocator=Allocator(plant.model), plant_name="mujoco")
     assert log.status == "completed", log.message
-    return np.array(sent)
+    # The commands of the 2000 steps that were stepped (the last row is not).
+    return np.hstack([log.servo_command, log.push_command, log.rotor_speed])[:-1]
 
 
 def main() -> None:

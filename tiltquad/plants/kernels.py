@@ -68,13 +68,18 @@ MUJOCO_PARAMS = np.dtype([
     ("mode", "i8"),          # ACTUATORS or WRENCH: the kind of the last command
     ("compiled_step", "i8"),  # 1: mj_step through its C address while contacts are off
     ("failed", "i8"),        # 1 after a failed physics step (the plant must be reset)
+    ("has_spin", "i8"),      # 1: the propellers spin on hinges driven by motors (realistic)
+    ("spinning", "i8"),      # 1: the thrusts follow the spin speeds (has_spin, actuator mode)
 ])
 
 #: Per rotor: thrust limit, alive (1.0 / 0.0 after a failure), stuck servo and push angles
-#: (NaN: not stuck), and the ctrl indices of its thrust, servo and push actuators.
+#: (NaN: not stuck), the ctrl indices of its thrust, servo and push actuators; with a spinning
+#: propeller the ctrl index and activation address of its motor, the qvel and qpos addresses of
+#: its spin hinge (-1: none) and the thrust k_f w^2 of its current spin speed w (N).
 ROTOR = np.dtype([
     ("thrust_max", "f8"), ("alive", "f8"), ("stuck_servo", "f8"), ("stuck_push", "f8"),
-    ("thrust_ctrl", "i8"), ("servo_ctrl", "i8"), ("push_ctrl", "i8"),
+    ("thrust_ctrl", "i8"), ("servo_ctrl", "i8"), ("push_ctrl", "i8"), ("motor_ctrl", "i8"),
+    ("motor_act", "i8"), ("spin_dof", "i8"), ("spin_qpos", "i8"), ("thrust", "f8"),
 ])
 
 #: Command modes of a MuJoCo plant.
@@ -87,13 +92,16 @@ OK, DIVERGED, NEW_WARNING, BINDING_FAILED = 0, 1, 2, 3
 class MujocoLog(NamedTuple):
     """The MuJoCo plant's columns of a flight log, one row per control step: core quaternion
     (N, 4) w, x, y, z; measured servo and push angles (N, n), rad; actual (lagged) thrusts
-    (N, n), N; commanded rotor speeds (N, n), rad/s."""
+    (N, n), N; commanded rotor speeds (N, n), rad/s; commanded servo and push angles (N, n),
+    rad (a stuck hinge's held angle)."""
 
     quat: np.ndarray
     servo: np.ndarray
     push: np.ndarray
     thrust: np.ndarray
     rotor_speed: np.ndarray
+    servo_command: np.ndarray
+    push_command: np.ndarray
 
 
 class MujocoKernel(NamedTuple):
@@ -104,6 +112,7 @@ class MujocoKernel(NamedTuple):
     rotors: np.ndarray        # (n,) ROTOR
     planes: np.ndarray        # (P, 4): floor planes, unit normal (world) and offset n . p
     qpos: np.ndarray          # data.qpos
+    qvel: np.ndarray          # data.qvel
     act: np.ndarray           # data.act
     ctrl: np.ndarray          # data.ctrl
     free_qpos: np.ndarray     # (7,) the free joint's qpos: position, quaternion w, x, y, z
@@ -201,6 +210,25 @@ def set_contact(pk, on):
 
 
 @njit(cache=True)
+def rotor_thrusts(pk, to_ctrl):
+    """With spinning propellers: each rotor's thrust T = k_f w^2 of its spin speed w, clipped
+    to T_max (0 for a failed rotor), into the rotor table and, with ``to_ctrl``, into the
+    thrust actuator's ctrl, which holds it over the coming physics step (MuJoCo cannot make a
+    force quadratic in a joint speed; docs/model.md). The thrust so follows the motor's speed
+    loop, which carries the rotor lag."""
+    p = pk.params[0]
+    if p.spinning == 0:
+        return
+    for i in range(pk.rotors.shape[0]):
+        rot = pk.rotors[i]
+        w = pk.qvel[rot.spin_dof]
+        thrust = min(pk.kf * w * w, rot.thrust_max) if rot.alive != 0.0 else 0.0
+        rot.thrust = thrust
+        if to_ctrl:
+            pk.ctrl[rot.thrust_ctrl] = thrust
+
+
+@njit(cache=True)
 def before_substep(pk):
     """The applied forces and inertia held over the coming physics step [t, t + h], at its
     middle t + h/2 with the state predicted there (docs/model.md): omega_m = omega_b + (h/2)
@@ -212,7 +240,9 @@ def before_substep(pk):
                               R_m (tau_b + tau_f^b(omega_m, g(t + h/2)))]
         body_inertia[core] = I_core(0) + variation(t + h/2)
 
-    Saves qvel in ``vel0``; returns `contact_needed` for the step."""
+    With spinning propellers, the thrusts of the current spin speeds (`rotor_thrusts`). Saves
+    qvel in ``vel0``; returns `contact_needed` for the step."""
+    rotor_thrusts(pk, True)
     p = pk.params[0]
     q, v = pk.free_qpos, pk.free_qvel
     h = p.h
@@ -294,6 +324,7 @@ def after_substep(pk):
     for i in range(6):
         p.acc[i] = (v[i] - p.vel0[i]) * inv_h
     state_vector(pk.free_qpos, pk.free_qvel, pk.state)
+    rotor_thrusts(pk, False)
     return OK
 
 
@@ -330,9 +361,10 @@ def mujoco_advance(pk):
 @njit(cache=True)
 def mujoco_actuators(pk, servo, push, speed):
     """Write an actuator command (servo and push angles, rad; rotor speeds, rad/s; each (n,))
-    to ``ctrl``: thrust k_f omega^2 clipped to T_max (0 for a failed rotor), a stuck hinge's
-    held angle instead of its command. Returns 2 (writing nothing) if a length is not n, 1 if
-    a value is not finite or a speed negative, else 0."""
+    to ``ctrl``: the speeds to the rotor motors (spinning propellers; 0 for a failed rotor),
+    or the thrust k_f omega^2 clipped to T_max to the lagged thrust actuators (0 for a failed
+    rotor); a stuck hinge's held angle instead of its command. Returns 2 (writing nothing) if
+    a length is not n, 1 if a value is not finite or a speed negative, else 0."""
     n = pk.rotors.shape[0]
     if servo.shape[0] != n or push.shape[0] != n or speed.shape[0] != n:
         return 2
@@ -340,26 +372,30 @@ def mujoco_actuators(pk, servo, push, speed):
         if not (math.isfinite(servo[i]) and math.isfinite(push[i]) and math.isfinite(speed[i])
                 and speed[i] >= 0.0):
             return 1
-    for i in range(n):
-        rot = pk.rotors[i]
-        w = speed[i] if rot.alive != 0.0 else 0.0
-        thrust = min(pk.kf * w * w, rot.thrust_max)
-        pk.ctrl[rot.thrust_ctrl] = thrust
-        pk.ctrl[rot.servo_ctrl] = servo[i] if math.isnan(rot.stuck_servo) else rot.stuck_servo
-        pk.ctrl[rot.push_ctrl] = push[i] if math.isnan(rot.stuck_push) else rot.stuck_push
-        pk.speed[i] = w
     p = pk.params[0]
     if p.mode != ACTUATORS:
         for i in range(6):
             p.wrench[i] = 0.0
         p.mode = ACTUATORS
+        p.spinning = p.has_spin
+    for i in range(n):
+        rot = pk.rotors[i]
+        w = speed[i] if rot.alive != 0.0 else 0.0
+        if rot.motor_ctrl >= 0:
+            pk.ctrl[rot.motor_ctrl] = w
+        else:
+            pk.ctrl[rot.thrust_ctrl] = min(pk.kf * w * w, rot.thrust_max)
+        pk.ctrl[rot.servo_ctrl] = servo[i] if math.isnan(rot.stuck_servo) else rot.stuck_servo
+        pk.ctrl[rot.push_ctrl] = push[i] if math.isnan(rot.stuck_push) else rot.stuck_push
+        pk.speed[i] = w
     return 0
 
 
 @njit(cache=True)
 def mujoco_wrench(pk, wrench):
     """Command an ideal body wrench [u (N); tau_b (N m)] (6,): every thrust (command and lag)
-    zero, the gimbals held at zero tilt. Returns 1 (writing nothing) if not finite, else 0."""
+    zero, the propellers stopped (their motors off: the setpoint at the spin angle), the
+    gimbals held at zero tilt. Returns 1 (writing nothing) if not finite, else 0."""
     for i in range(6):
         if not math.isfinite(wrench[i]):
             return 1
@@ -370,9 +406,16 @@ def mujoco_wrench(pk, wrench):
             pk.ctrl[rot.thrust_ctrl] = 0.0
             pk.ctrl[rot.servo_ctrl] = 0.0
             pk.ctrl[rot.push_ctrl] = 0.0
-            pk.act[pk.thrust_adr[i]] = 0.0
+            if rot.motor_ctrl >= 0:
+                pk.ctrl[rot.motor_ctrl] = 0.0
+                pk.qvel[rot.spin_dof] = 0.0
+                pk.act[rot.motor_act] = pk.qpos[rot.spin_qpos]
+                rot.thrust = 0.0
+            else:
+                pk.act[pk.thrust_adr[i]] = 0.0
             pk.speed[i] = 0.0
         p.mode = WRENCH
+        p.spinning = 0
     for i in range(6):
         p.wrench[i] = wrench[i]
     return 0
@@ -385,10 +428,11 @@ def mujoco_log_row(pk, lg, j):
     with this step's command)."""
     for i in range(4):
         lg.quat[j, i] = pk.free_qpos[3 + i]
+    has_spin = pk.params[0].has_spin != 0
     for i in range(pk.rotors.shape[0]):
         lg.servo[j, i] = pk.qpos[pk.servo_adr[i]]
         lg.push[j, i] = pk.qpos[pk.push_adr[i]]
-        lg.thrust[j, i] = pk.act[pk.thrust_adr[i]]
+        lg.thrust[j, i] = pk.rotors[i].thrust if has_spin else pk.act[pk.thrust_adr[i]]
         lg.rotor_speed[j, i] = pk.speed[i]
 
 
@@ -487,8 +531,8 @@ def advance(pk):
 
 
 def log_command(pk, lg, j):
-    """The rotor speeds commanded at step j into the plant's log columns (after the act
-    stage)."""
+    """The commands of step j (rotor speeds, servo and push angles) into the plant's log
+    columns (after the act stage)."""
 
 
 def touching_floor(pk):
@@ -553,7 +597,10 @@ def _log_command(pk, lg, j):
     if _is(pk, MujocoKernel) and _is(lg, MujocoLog):
         def impl(pk, lg, j):
             for i in range(pk.speed.shape[0]):
+                rot = pk.rotors[i]
                 lg.rotor_speed[j, i] = pk.speed[i]
+                lg.servo_command[j, i] = pk.ctrl[rot.servo_ctrl]
+                lg.push_command[j, i] = pk.ctrl[rot.push_ctrl]
         return impl
     if _is(pk, PaperKernel):
         return lambda pk, lg, j: None
@@ -612,8 +659,10 @@ def update_forces(pk):
 
 @njit(cache=True)
 def mujoco_state(pk):
-    """Recompute the state vector from qpos, qvel (after a direct write of the state)."""
+    """Recompute the state vector and the spinning rotors' thrusts from qpos, qvel (after a
+    direct write of the state); returns whether contacts are possible now."""
     state_vector(pk.free_qpos, pk.free_qvel, pk.state)
+    rotor_thrusts(pk, True)
     return contact_needed(pk, False)
 
 

@@ -219,10 +219,14 @@ class MujocoPlant:
     Args:
         model: a compiled tiltquad model; the plant steps it (``plant.model is model``) and
             owns it from now on (it writes ``body_inertia`` of the core), unless
-            ``physics_only=True``. Default: ``load_model(massless_tilt=massless_tilt,
-            scene=scene)`` and its physics-only twin.
-        massless_tilt: load the variant whose tilt assemblies carry no mass (for the cross-check
-            against `PaperPlant`). Only with ``model=None``.
+            ``physics_only=True``. Default: ``load_model(variant=variant, scene=scene)`` and its
+            physics-only twin.
+        variant: the model variant the plant loads (`tiltquad.model.VARIANTS`): ``"realistic"``
+            (default: servos with speed and torque limits, spinning propellers, the lag on the
+            rotor speed) or ``"ideal"`` (massless tilt groups, no spin inertia, ideal servos,
+            the lag on the thrust: for the cross-check against `PaperPlant`). Only with
+            ``model=None``.
+        massless_tilt: another name of ``variant="ideal"`` (True). Only with ``model=None``.
         uncertainty: the true time-varying damping and inertia; default Tables 1 and 2.
             ``Uncertainty.constant_inertia()`` keeps the inertia at its nominal value (no
             ``body_inertia`` writes), ``Uncertainty.none()`` also removes the damping.
@@ -285,7 +289,8 @@ class MujocoPlant:
         self,
         model: mujoco.MjModel | None = None,
         *,
-        massless_tilt: bool = False,
+        variant: str | None = None,
+        massless_tilt: bool | None = None,
         uncertainty: Uncertainty | None = None,
         dt: float = 1e-3,
         scene: bool = True,
@@ -305,11 +310,11 @@ class MujocoPlant:
         if physics_only is None:
             physics_only = model is None
         if model is None:
-            model = load_model(massless_tilt=massless_tilt, scene=scene)
-        elif massless_tilt:
+            model = load_model(variant=variant, massless_tilt=massless_tilt, scene=scene)
+        elif massless_tilt or variant is not None:
             raise ValueError(
-                "massless_tilt applies only when the plant loads the model (model=None); "
-                "pass load_model(massless_tilt=True) instead"
+                "variant and massless_tilt apply only when the plant loads the model "
+                "(model=None); pass load_model(variant=...) instead"
             )
         self.render_model = model
         twin = physics_model(model) if physics_only else None
@@ -353,9 +358,14 @@ class MujocoPlant:
             float(self._thrust_max.min()),
         )
         self._wrench_map = wrench_map(geo)
+        # Spinning propellers (realistic variant): the motors carry the lag and the thrust
+        # follows from the spin speed (kernels.rotor_thrusts); else the thrust actuator's
+        # activation is the lagged thrust.
+        self._spinning = spinning = geo.spinning
         actadr = m.actuator_actadr[geo.thrust_actuator_id]
-        if np.any(actadr < 0):
-            raise ValueError("every thrust actuator must have an activation (the rotor lag)")
+        if not spinning and np.any(actadr < 0):
+            raise ValueError("every thrust actuator must have an activation (the rotor lag) when "
+                             "the propellers do not spin")
         self._thrust_actadr = np.asarray(actadr, dtype=np.int64)
         self._thrust_act = np.asarray(geo.thrust_actuator_id, dtype=np.int64)
         self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
@@ -404,6 +414,19 @@ class MujocoPlant:
         rotors["thrust_ctrl"] = geo.thrust_actuator_id
         rotors["servo_ctrl"] = geo.servo_actuator_id
         rotors["push_ctrl"] = geo.push_actuator_id
+        for name in ("motor_ctrl", "motor_act", "spin_dof", "spin_qpos"):
+            rotors[name] = -1
+        if spinning:
+            motor = np.asarray(geo.motor_actuator_id, dtype=np.int64)
+            rotors["motor_ctrl"] = motor
+            rotors["motor_act"] = m.actuator_actadr[motor]
+            rotors["spin_dof"] = geo.spin_dofadr
+            rotors["spin_qpos"] = m.jnt_qposadr[geo.spin_joint_id]
+            # The motor's torque gain * act + bias[0] + bias[2] w at spin angle 0: solved for
+            # act in `reset` (torque = the drag kappa T at hover: the speed loop settled).
+            self._motor_gain = m.actuator_gainprm[motor, 0].copy()
+            self._motor_bias = m.actuator_biasprm[motor, :3].copy()
+        p["has_spin"] = int(spinning)
         planes = np.array(gating[0] if gating is not None else np.zeros((0, 4)),
                           dtype=float).reshape(-1, 4)
         self._params, self._rotors = params, rotors
@@ -414,7 +437,8 @@ class MujocoPlant:
         self._floor_callback = Callback(lambda k: int(self.touching_floor()))
         address = mj_step_address()
         self.kernel = kern.MujocoKernel(
-            params=params, rotors=rotors, planes=planes, qpos=d.qpos, act=d.act, ctrl=d.ctrl,
+            params=params, rotors=rotors, planes=planes, qpos=d.qpos, qvel=d.qvel, act=d.act,
+            ctrl=d.ctrl,
             free_qpos=d.qpos[qadr:qadr + 7], free_qvel=d.qvel[vadr:vadr + 6],
             xfrc=d.xfrc_applied[core], inertia=m.body_inertia[core],
             warnings=d.warning.number,
@@ -447,11 +471,24 @@ class MujocoPlant:
         q = self._root_qposadr
         d.qpos[q : q + 3] = self._x0
         d.qpos[q + 3 : q + 7] = self._quat0
-        d.ctrl[self._thrust_act] = self._hover_thrust
-        d.act[self._thrust_actadr] = self._hover_thrust
-        pk.speed[:] = math.sqrt(self._hover_thrust / self._kf)
+        speed = math.sqrt(self._hover_thrust / self._kf)
+        rot = self._rotors
+        if self._spinning:
+            # Spinning at hover speed, each speed loop settled: the motor's torque
+            # gain * act + bias[0] + bias[2] w balances the drag kappa k_f w^2 (spin angle 0).
+            thrust = self._kf * speed * speed
+            d.qvel[rot["spin_dof"]] = speed
+            d.ctrl[rot["motor_ctrl"]] = speed
+            d.act[rot["motor_act"]] = ((self.geometry.kappa * thrust - self._motor_bias[:, 0]
+                                        - self._motor_bias[:, 2] * speed) / self._motor_gain)
+            d.ctrl[self._thrust_act] = thrust
+        else:
+            d.ctrl[self._thrust_act] = self._hover_thrust
+            d.act[self._thrust_actadr] = self._hover_thrust
+        pk.speed[:] = speed
         for name in ("substeps", "steps", "failed"):
             p[name] = 0
+        p["spinning"] = int(self._spinning)
         for name in ("acc", "vel0", "wrench", "gust"):
             p[name] = 0.0
         p["mode"] = kern.ACTUATORS
@@ -510,17 +547,24 @@ class MujocoPlant:
 
     def fail_rotor(self, index: int) -> None:
         """Rotor ``index`` (0-based; MJCF ``thrust{index+1}``) produces no thrust from now on:
-        its thrust command and its lagged thrust (the activation) are set to 0 at once and every
-        later command's thrust for it is replaced by 0. Cleared by `reset`.
+        its thrust command and its thrust (the lagged activation, or the thrust of the spin
+        speed) are set to 0 at once and every later command's thrust for it is replaced by 0;
+        a spinning propeller's motor is commanded to stop (its speed loop brakes it). Cleared
+        by `reset`.
 
         Raises:
             ValueError: ``index`` is not a rotor index 0..n-1.
         """
         i = self._rotor_index(index)
-        self._rotors[i]["alive"] = 0.0
+        rot = self._rotors[i]
+        rot["alive"] = 0.0
         d = self.data
         d.ctrl[int(self._thrust_act[i])] = 0.0
-        d.act[int(self._thrust_actadr[i])] = 0.0
+        if self._spinning:
+            rot["thrust"] = 0.0
+            d.ctrl[int(rot["motor_ctrl"])] = 0.0
+        else:
+            d.act[int(self._thrust_actadr[i])] = 0.0
         self.kernel.speed[i] = 0.0
 
     def stick_joint(self, name: str) -> float:
@@ -759,7 +803,10 @@ class MujocoPlant:
 
     @property
     def thrust(self) -> np.ndarray:
-        """Actual rotor thrusts (the lagged actuator activations), (n,), N."""
+        """Actual rotor thrusts, (n,), N: k_f w^2 of the spin speeds w (spinning propellers:
+        the thrust the next physics step applies) or the lagged actuator activations."""
+        if self._spinning:
+            return self._rotors["thrust"].copy()
         return self.data.act[self._thrust_actadr]
 
     @property

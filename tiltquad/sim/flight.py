@@ -346,9 +346,10 @@ def simulate(
 
         nr = plant.geometry.n_rotors
         for name, width in (("quat", 4), ("servo", nr), ("push", nr), ("rotor_speed", nr),
-                            ("thrust", nr)):
+                            ("thrust", nr), ("servo_command", nr), ("push_command", nr)):
             setattr(log, name, rows(width))
-        plog = MujocoLog(log.quat, log.servo, log.push, log.thrust, log.rotor_speed)
+        plog = MujocoLog(log.quat, log.servo, log.push, log.thrust, log.rotor_speed,
+                         log.servo_command, log.push_command)
     qp = None
     ak = None
     if allocator is not None:

@@ -81,6 +81,8 @@ class FlightLog:
     servo: np.ndarray | None = None  # (N, 4) measured servo joint angles, rad
     push: np.ndarray | None = None  # (N, 4) measured push joint angles, rad
     rotor_speed: np.ndarray | None = None  # (N, 4) rotor speeds commanded at the step, rad/s
+    servo_command: np.ndarray | None = None  # (N, 4) servo angles commanded at the step, rad
+    push_command: np.ndarray | None = None  # (N, 4) push angles commanded at the step, rad
     thrust: np.ndarray | None = None  # (N, 4) actual rotor thrusts (after the lag), N
     wrench_achieved: np.ndarray | None = None  # (N, 6) body wrench the actuators produce
     alloc_margin: np.ndarray | None = None  # (N,) allocation margin (docs/allocation.md)
