@@ -325,12 +325,156 @@ def test_rotor_quaternions_zero_tilt_is_arm_frame(geometry):
 
 def test_paper_scene_static_geometry(anc_rrd):
     static = static_entities(anc_rrd)
-    for entity in ("/world", "/world/vehicle/core", "/world/vehicle/arms",
-                   "/world/reference_path", "/world/flown_path",
-                   *(f"/world/vehicle/rotor{i}" for i in range(1, 5)),
-                   *(f"/world/vehicle/rotor{i}/disc" for i in range(1, 5))):
+    for entity in ("/world", "/world/reference_path", "/world/flown_path",
+                   f"{rl.BODIES}/tiltquad/core_plate", f"{rl.BODIES}/tiltquad/battery",
+                   *(f"/world/vehicle/rotor{i}" for i in range(1, 5))):
         assert entity in static, entity
     assert not any(e.endswith("/thrust") for e in all_entities(anc_rrd))  # no thrust field
+
+
+# The package's vehicle with one geom of every drawn type added to the core, a box on the
+# world body and a floor plane.
+TEST_GEOMS = """
+      <geom class="visual" name="t_sphere" type="sphere" size="0.02" pos="0 0 0.1"
+        rgba="1 0 0 1"/>
+      <geom class="visual" name="t_ellipsoid" type="ellipsoid" size="0.03 0.02 0.01"
+        pos="0.1 0 0.1" euler="0.3 0.2 0.1" rgba="0 1 0 0.5"/>
+      <geom class="visual" name="t_cylinder" type="cylinder" size="0.01 0.04"
+        pos="-0.1 0 0.1" euler="0 1.2 0" material="servo"/>
+      <geom class="visual" name="t_mesh" type="mesh" mesh="tetra" pos="0 0.1 0.1"
+        material="motor"/>
+"""
+TEST_WORLD = """
+    <geom name="t_floor" type="plane" size="0 0 0.05" pos="0 0 -2"/>
+    <geom name="t_post" type="box" size="0.05 0.05 0.5" pos="2 0 -1" euler="0 0 0.4"
+      rgba="0.2 0.4 0.6 1"/>
+"""
+
+
+@pytest.fixture(scope="module")
+def test_model(tmp_path_factory):
+    from tiltquad.model import MODEL_DIR, load_model
+
+    xml = (MODEL_DIR / "tiltquad.xml").read_text()
+    xml = xml.replace('<site name="imu"/>', '<site name="imu"/>' + TEST_GEOMS, 1)
+    xml = xml.replace("</asset>", '<mesh name="tetra" vertex="0 0 0  0.05 0 0  0 0.05 0  '
+                      '0 0 0.05"/>\n  </asset>', 1)
+    xml = xml.replace("</worldbody>", TEST_WORLD + "  </worldbody>", 1)
+    path = tmp_path_factory.mktemp("model") / "tiltquad_test.xml"
+    path.write_text(xml)
+    return load_model(path)
+
+
+def static_batch(path: Path, entity: str):
+    (chunk,) = [c for c in RrdReader(path).stream().filter(content=entity, is_static=True)
+                .to_chunks() if c.entity_path == entity]
+    return chunk.to_record_batch()
+
+
+def first(batch, column: str) -> np.ndarray:
+    return np.array(batch.column(column).to_pylist()[0], dtype=float)
+
+
+def test_model_geoms_drawn_as_mujoco_draws_them(test_model, mujoco_log, tmp_path):
+    import mujoco
+
+    m = test_model
+    path = tmp_path / "geoms.rrd"
+    rl.write_rrd(mujoco_log, path, model=m)
+    entities = all_entities(path)
+    # MuJoCo's visualiser, default options: what it draws, in which colour.
+    data = mujoco.MjData(m)
+    mujoco.mj_forward(m, data)
+    scene = mujoco.MjvScene(m, maxgeom=1000)
+    mujoco.mjv_updateScene(m, data, mujoco.MjvOption(), None, mujoco.MjvCamera(),
+                           mujoco.mjtCatBit.mjCAT_ALL, scene)
+    drawn = {int(g.objid): np.array(g.rgba) for g in scene.geoms[:scene.ngeom]
+             if g.objtype == mujoco.mjtObj.mjOBJ_GEOM}
+    gt = mujoco.mjtGeom
+    shapes = {gt.mjGEOM_BOX: "Boxes3D", gt.mjGEOM_SPHERE: "Ellipsoids3D",
+              gt.mjGEOM_ELLIPSOID: "Ellipsoids3D", gt.mjGEOM_CAPSULE: "Capsules3D",
+              gt.mjGEOM_CYLINDER: "Cylinders3D", gt.mjGEOM_MESH: "Mesh3D"}
+    geoms = [e for e in entities if e.startswith(rl.BODIES + "/") and e.count("/") == 4]
+    assert len(geoms) == len([g for g in drawn if m.geom_type[g] != gt.mjGEOM_PLANE])
+    for g in range(m.ngeom):
+        body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        kind = mujoco.mjtGeom(int(m.geom_type[g]))
+        entity = f"{rl.BODIES}/{body}/{name or kind.name[7:].lower() + str(g)}"
+        if g not in drawn or kind == gt.mjGEOM_PLANE:
+            assert entity not in entities, entity  # collision geoms (group 3), the floor
+            continue
+        batch = static_batch(path, entity)
+        np.testing.assert_allclose(first(batch, "Transform3D:translation")[0], m.geom_pos[g],
+                                   atol=1e-7)
+        q = first(batch, "Transform3D:quaternion")[0]
+        np.testing.assert_allclose(frames.quat_to_rot(q[[3, 0, 1, 2]]),
+                                   frames.quat_to_rot(m.geom_quat[g]), atol=1e-6)
+        arch = shapes[kind]
+        color_col = "Mesh3D:albedo_factor" if arch == "Mesh3D" else f"{arch}:colors"
+        rgba = batch.column(color_col).to_pylist()[0][0]
+        rgba = [(rgba >> s) & 0xFF for s in (24, 16, 8, 0)]
+        np.testing.assert_allclose(rgba, 255 * drawn[g], atol=0.5 + 1e-4)  # 8-bit colour
+        size = m.geom_size[g]
+        if kind in (gt.mjGEOM_BOX, gt.mjGEOM_ELLIPSOID):
+            np.testing.assert_allclose(first(batch, f"{arch}:half_sizes")[0], size, rtol=1e-6)
+        elif kind == gt.mjGEOM_SPHERE:
+            np.testing.assert_allclose(first(batch, f"{arch}:half_sizes")[0], [size[0]] * 3,
+                                       rtol=1e-6)
+        elif kind in (gt.mjGEOM_CAPSULE, gt.mjGEOM_CYLINDER):
+            np.testing.assert_allclose(first(batch, f"{arch}:lengths"), [2 * size[1]],
+                                       rtol=1e-6)
+            np.testing.assert_allclose(first(batch, f"{arch}:radii"), [size[0]], rtol=1e-6)
+            if kind == gt.mjGEOM_CAPSULE:  # centred on the geom frame like MuJoCo's
+                np.testing.assert_allclose(first(batch, f"{arch}:translations")[0],
+                                           [0, 0, -size[1]], rtol=1e-6)
+        else:
+            mesh = m.geom_dataid[g]
+            v0, nv = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+            np.testing.assert_allclose(first(batch, "Mesh3D:vertex_positions"),
+                                       m.mesh_vert[v0:v0 + nv], atol=1e-7)
+            f0, nf = m.mesh_faceadr[mesh], m.mesh_facenum[mesh]
+            np.testing.assert_array_equal(first(batch, "Mesh3D:triangle_indices"),
+                                          m.mesh_face[f0:f0 + nf])
+    # The world body's box has a static pose (the identity); the vehicle's bodies move.
+    world = static_batch(path, f"{rl.BODIES}/world")
+    np.testing.assert_allclose(first(world, "Transform3D:translation")[0], 0.0)
+    assert temporal(path, f"{rl.BODIES}/tiltquad")[rl.STEP_TIMELINE].size > 1
+    assert not temporal(path, f"{rl.BODIES}/world")
+
+
+def test_bodies_posed_per_scene_row(mujoco_rrd, mujoco_log, anc_rrd, anc_log, model,
+                                    geometry):
+    # The scene draws the package's scene model (default): same bodies as the vehicle model.
+    import mujoco
+
+    for path, log in ((mujoco_rrd, mujoco_log), (anc_rrd, anc_log)):
+        k = decimated_rows(log, temporal(path, rl.VEHICLE))
+        pos, quat = rl.body_poses(model, log, k)
+        for body in range(1, model.nbody):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body)
+            cols = temporal(path, f"{rl.BODIES}/{name}")
+            np.testing.assert_array_equal(cols[rl.STEP_TIMELINE], k)
+            got = np.array([r[0] for r in cols["Transform3D:translation"]], dtype=float)
+            np.testing.assert_allclose(got, pos[:, body], atol=1e-6)
+            q = np.array([r[0] for r in cols["Transform3D:quaternion"]], dtype=float)
+            np.testing.assert_allclose(q, quat[:, body][:, [1, 2, 3, 0]], atol=1e-6)
+        # The core body is the logged pose; the rotor groups turn with the logged gimbal
+        # angles (zero tilt on the paper plant): the push bodies are the rotor frames.
+        np.testing.assert_allclose(pos[:, 1], log.xi[k], atol=1e-12)
+        servo = np.zeros((k.size, 4)) if log.servo is None else log.servo[k]
+        push = np.zeros((k.size, 4)) if log.push is None else log.push[k]
+        rotor = rl.rotor_quaternions(geometry, servo, push)
+        for i in range(4):
+            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"push{i + 1}")
+            for row in range(0, k.size, 7):
+                core = frames.quat_to_rot(quat[row, 1])
+                np.testing.assert_allclose(frames.quat_to_rot(quat[row, body]),
+                                           core @ frames.quat_to_rot(rotor[row, i]),
+                                           atol=1e-12)
+                np.testing.assert_allclose(pos[row, body],
+                                           pos[row, 1] + core @ geometry.position[i],
+                                           atol=1e-12)
 
 
 def test_paths_decimated(geometry, anc_log, tmp_path):

@@ -12,13 +12,18 @@ What is logged where (docs/rerun.md has the full table):
 * ``/plots/...`` time series, one row per logged control step (excitation: one row per
   ``exc_t`` sample), each with static ``SeriesLines`` names and colours; all-NaN series (the
   leakage norms and excitation of ANC, MuJoCo-only fields of the paper plant) are left out.
-* ``/world`` the 3D scene, z up: ``/world/vehicle`` the core body pose (ξ, orientation),
-  static body-frame geometry below it, ``/world/vehicle/rotor{i}`` (i = 1..4) each rotor posed
-  at its pivot and turned by its servo and push angles, with a thrust arrow; the reference and
-  flown paths as static line strips. The scene is decimated to `SCENE_RATE_HZ`.
+* ``/world`` the 3D scene, z up, decimated to `SCENE_RATE_HZ`: ``/world/bodies/{body}`` the
+  compiled MuJoCo model's bodies, posed by ``mj_kinematics`` from the logged state (free joint
+  and gimbal angles), each with its drawn geoms (type, size, colour as MuJoCo draws them) as
+  static shapes; ``/world/vehicle`` the core body pose (ξ, orientation) and
+  ``/world/vehicle/rotor{i}`` (i = 1..4) each rotor frame, with a thrust arrow; the reference
+  and flown paths as static line strips. The floor plane is the 3D view's grid.
+* ``/video`` (with a recorded video, `tiltquad.video`): the camera's H.264 frames as a
+  ``VideoStream`` on the same timelines.
 * ``/events`` a text log of ``log.events`` plus the exit status.
 * the recording property ``flight`` (controller, plant, seed, dt, status, message).
-* a default blueprint: the 3D scene and the events beside tabs of time-series views.
+* a default blueprint: the 3D scene (and the video beside it) and the events beside tabs of
+  time-series views.
 """
 
 from __future__ import annotations
@@ -40,7 +45,10 @@ from .io import atomic_path
 from .sim import FlightLog
 
 if TYPE_CHECKING:  # tiltquad.model imports mujoco: only load it when a geometry is needed
+    import mujoco
+
     from .model import RotorGeometry
+    from .video import EncodedVideo
 
 __all__ = [
     "write_rrd",
@@ -48,6 +56,7 @@ __all__ = [
     "format_summary",
     "read_series",
     "rotor_quaternions",
+    "body_poses",
     "TIMELINE",
     "STEP_TIMELINE",
     "SCENE_RATE_HZ",
@@ -61,6 +70,8 @@ __all__ = [
     "EVENTS",
     "WORLD",
     "VEHICLE",
+    "BODIES",
+    "VIDEO",
     "TRACKING_SERIES",
 ]
 
@@ -74,10 +85,8 @@ PATH_POINTS_MAX = 2000
 """Largest number of points in the static reference and flown paths."""
 THRUST_ARROW_SCALE = 0.02
 """Length of a thrust arrow per newton of thrust, m/N."""
-PROP_RADIUS = 0.127
-"""Radius of the drawn rotor discs, m (the propellers of models/tiltquad.xml)."""
-CORE_HALF_SIZES = (0.09, 0.09, 0.03)
-"""Half sizes of the drawn core box, m (the core collision box of models/tiltquad.xml)."""
+GRID_SPACING = 0.5
+"""Spacing of the 3D view's grid drawn on the model's floor plane, m."""
 
 AXES_ETA = ("phi", "theta", "psi")
 AXES_XI = ("x", "y", "z")
@@ -87,6 +96,8 @@ ERROR_XI = "/plots/errors/xi"
 EVENTS = "/events"
 WORLD = "/world"
 VEHICLE = "/world/vehicle"
+BODIES = "/world/bodies"
+VIDEO = "/video"
 #: The tracking series: one row per logged control step, [actual, desired] each.
 TRACKING_SERIES = tuple(f"/plots/attitude/{a}" for a in AXES_ETA) + tuple(
     f"/plots/position/{a}" for a in AXES_XI
@@ -108,8 +119,10 @@ _LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")
 def write_rrd(
     log: FlightLog,
     path: str | os.PathLike[str],
-    *,
     geometry: RotorGeometry | None = None,
+    *,
+    model: mujoco.MjModel | None = None,
+    video: EncodedVideo | None = None,
     application_id: str = "tiltquad",
 ) -> None:
     """Write the whole flight ``log`` to the Rerun file ``path`` in one pass.
@@ -119,21 +132,35 @@ def write_rrd(
             MuJoCo-only fields that are None are left out; so are all-NaN series.
         path: the ``.rrd`` file to write. Written atomically: on any error an existing file at
             ``path`` is left as it was and no temporary file remains.
-        geometry: rotor pivots and arm frames of the vehicle drawn in the scene; default: those
-            of the package's MuJoCo model (``rotor_geometry(load_model())``).
+        geometry: rotor pivots and arm frames of the rotor frames and thrust arrows; default:
+            ``rotor_geometry(model)``.
+        model: the compiled MuJoCo model whose bodies and geoms are drawn, posed from the
+            logged state (``plant.render_model`` of a MuJoCo flight: the complete model, not
+            the physics-only twin); default the package's scene
+            (``load_model(scene=True)``). It must hold the vehicle (body ``tiltquad`` on a
+            free joint, hinges ``servo{i}`` and ``push{i}``).
+        video: the encoded frames of a video recorded during the flight
+            (`tiltquad.video.VideoRecorder` with ``keep_samples``; its ``encoded``), logged as
+            a video stream at ``/video``; None (default) logs no video.
         application_id: the Rerun application id.
 
     Raises:
         ValueError: a field of ``log`` has the wrong shape, ``t`` is not finite and increasing,
-            or an event is not (t, level, text). The message names the field.
+            an event is not (t, level, text), the model is not a tiltquad model, or ``video``
+            does not fit the log (the message names the field).
     """
-    _check_log(log)
-    if geometry is None:
-        from .model import load_model, rotor_geometry
+    from .model import load_model
 
-        geometry = rotor_geometry(load_model())
+    _check_log(log)
+    if model is None:
+        model = load_model(scene=True)
+    scene = _ModelScene(model)
+    if geometry is None:
+        geometry = scene.geometry
     _check_geometry(geometry)
-    plan = _plan(log, geometry)
+    if video is not None:
+        _check_video(video, log)
+    plan = _plan(log, geometry, scene, video)
     blueprint = _blueprint(plan)
     with atomic_path(path, suffix=".rrd") as tmp:
         rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
@@ -204,6 +231,166 @@ def _check_geometry(geometry: RotorGeometry) -> None:
         )
 
 
+def _check_video(video: EncodedVideo, log: FlightLog) -> None:
+    """Raise ValueError naming the first field of ``video`` that does not fit ``log``."""
+    n = len(video.samples)
+    steps = np.asarray(video.steps)
+    if n == 0:
+        raise ValueError("video has no frames")
+    if steps.shape != (n,) or not np.issubdtype(steps.dtype, np.integer):
+        raise ValueError(f"video.steps must be {n} integers (one per sample), got shape "
+                         f"{steps.shape} of {steps.dtype}")
+    if np.any(np.diff(steps) <= 0) or steps[0] < 0:
+        raise ValueError("video.steps must be non-negative and strictly increasing")
+    if np.shape(video.keyframes) != (n,):
+        raise ValueError(f"video.keyframes must have shape ({n},), got "
+                         f"{np.shape(video.keyframes)}")
+    if not all(isinstance(b, (bytes, bytearray, memoryview)) and len(b) for b in video.samples):
+        raise ValueError("video.samples must be non-empty bytes, one H.264 access unit each")
+    if video.codec != "H264":
+        raise ValueError(f"video.codec must be 'H264', got {video.codec!r}")
+    if not math.isclose(float(video.dt), float(log.dt), rel_tol=1e-9):
+        raise ValueError(f"video.dt {video.dt!r} s differs from the log's dt {log.dt!r} s")
+
+
+class _ModelScene:
+    """What the 3D scene draws of a compiled MuJoCo model: the geoms MuJoCo's visualiser draws
+    with its default options (their type, size, colour and pose in their body), the bodies
+    they hang on, the floor plane, and the qpos addresses of the logged state."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        import mujoco
+
+        from .model import CORE_BODY, rotor_geometry
+
+        self.model = model
+        self.geometry = rotor_geometry(model)  # raises ValueError for a non-tiltquad model
+        core = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, CORE_BODY)
+        jnt = int(model.body_jntadr[core])
+        if jnt < 0 or model.jnt_type[jnt] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError(f"model body {CORE_BODY!r} has no free joint")
+        self.free_adr = int(model.jnt_qposadr[jnt])
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        # MuJoCo's own choice of what to draw and in which colour (materials applied).
+        vscene = mujoco.MjvScene(model, maxgeom=model.ngeom + 100)
+        mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), mujoco.MjvPerturb(),
+                               mujoco.MjvCamera(), mujoco.mjtCatBit.mjCAT_ALL, vscene)
+        rgba: dict[int, np.ndarray] = {}
+        for i in range(vscene.ngeom):
+            g = vscene.geoms[i]
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.rgba[3] > 0:
+                rgba[int(g.objid)] = np.array(g.rgba, dtype=np.float64)
+        gt = mujoco.mjtGeom
+        shapes = {gt.mjGEOM_BOX, gt.mjGEOM_SPHERE, gt.mjGEOM_ELLIPSOID, gt.mjGEOM_CAPSULE,
+                  gt.mjGEOM_CYLINDER, gt.mjGEOM_MESH}
+        self.floor: tuple[np.ndarray, float] | None = None
+        self.geoms: list[tuple[int, str, int]] = []  # (geom id, entity path, body id)
+        bodies: set[int] = set()
+        for g in sorted(rgba):
+            kind = int(model.geom_type[g])
+            if kind == gt.mjGEOM_PLANE:
+                if self.floor is None:
+                    normal = data.geom_xmat[g].reshape(3, 3)[:, 2].copy()
+                    self.floor = (normal, float(normal @ data.geom_xpos[g]))
+                continue
+            if kind not in shapes:  # height fields, SDFs: not drawn
+                continue
+            body = int(model.geom_bodyid[g])
+            bodies.add(body)
+            self.geoms.append((g, f"{self.body_path(body)}/{_name(model, 'geom', g)}", body))
+        # Bodies that move get a pose per scene row; bodies welded to the world a static one.
+        self.moving = [b for b in sorted(bodies) if b != 0 and model.body_weldid[b] != 0]
+        self.fixed = [b for b in sorted(bodies) if b not in self.moving]
+        self.rgba = rgba
+        self.static_pos = data.xpos.copy()
+        self.static_quat = data.xquat.copy()
+
+    def body_path(self, body: int) -> str:
+        return f"{BODIES}/{_name(self.model, 'body', body)}"
+
+    def qpos(self, pos: np.ndarray, quat: np.ndarray, servo: np.ndarray | None,
+             push: np.ndarray | None) -> np.ndarray:
+        """qpos rows (M, nq): the model's qpos0 with the free joint at ``pos`` (M, 3) and
+        ``quat`` (M, 4, w x y z) and the hinges at ``servo``, ``push`` (M, n) if given."""
+        q = np.tile(np.asarray(self.model.qpos0, dtype=np.float64), (len(pos), 1))
+        q[:, self.free_adr:self.free_adr + 3] = pos
+        q[:, self.free_adr + 3:self.free_adr + 7] = quat
+        if servo is not None:
+            q[:, self.geometry.servo_qposadr] = servo
+            q[:, self.geometry.push_qposadr] = push
+        return q
+
+    def poses(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World poses of every body for each qpos row: positions (M, nbody, 3) and
+        quaternions (M, nbody, 4, w x y z), by ``mj_kinematics``."""
+        import mujoco
+
+        m = self.model
+        d = mujoco.MjData(m)
+        pos = np.empty((len(qpos), m.nbody, 3))
+        quat = np.empty((len(qpos), m.nbody, 4))
+        for i, q in enumerate(qpos):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            pos[i] = d.xpos
+            quat[i] = d.xquat
+        return pos, quat
+
+
+def _name(model: mujoco.MjModel, kind: str, i: int) -> str:
+    """The entity path part for MuJoCo object ``i`` of ``kind`` ("body", "geom"): its name,
+    or for an unnamed one the geom type (or "body") and the id, e.g. ``capsule8``."""
+    import mujoco
+
+    obj = mujoco.mjtObj.mjOBJ_BODY if kind == "body" else mujoco.mjtObj.mjOBJ_GEOM
+    name = mujoco.mj_id2name(model, obj, i)
+    if name:
+        return rr.escape_entity_path_part(name)
+    if kind == "geom":
+        return f"{mujoco.mjtGeom(int(model.geom_type[i])).name.removeprefix('mjGEOM_').lower()}{i}"
+    return f"{kind}{i}"
+
+
+def _log_quat(log: FlightLog, rows: np.ndarray) -> np.ndarray:
+    """Core body orientation (w, x, y, z) at ``rows``: MuJoCo's ``quat``, or on the paper
+    plant ``frames.euler_to_quat(eta)``; NaN where it is not finite."""
+    if log.quat is not None:
+        return np.asarray(log.quat, dtype=np.float64)[rows]
+    eta = np.asarray(log.eta, dtype=np.float64)[rows]
+    finite = np.all(np.isfinite(eta), axis=1)
+    quat = np.full((rows.size, 4), np.nan)
+    if finite.any():
+        quat[finite] = [frames.euler_to_quat(e) for e in eta[finite]]
+    return quat
+
+
+def body_poses(model: mujoco.MjModel, log: FlightLog,
+               rows: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World poses of the bodies of ``model`` at logged ``rows`` of ``log``, as the 3D scene
+    of `write_rrd` draws them: qpos = the model's qpos0 with the free joint of body
+    ``tiltquad`` at (ξ, orientation) and the hinges ``servo{i}``, ``push{i}`` at the logged
+    angles (zero tilt without them), then ``mujoco.mj_kinematics``.
+
+    Args:
+        model: a compiled tiltquad model (the one the flight rendered or flew).
+        log: the flight.
+        rows: M row indices of ``log`` whose pose is finite.
+
+    Returns:
+        (pos, quat): positions (M, nbody, 3), m, and unit quaternions (M, nbody, 4), w x y z,
+        body frame to world, for every body of the model (MuJoCo's ``xpos``, ``xquat``).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    scene = _ModelScene(model)
+    quat = _log_quat(log, rows)
+    quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    servo = None if log.servo is None else np.asarray(log.servo, dtype=np.float64)[rows]
+    push = None if log.push is None else np.asarray(log.push, dtype=np.float64)[rows]
+    qpos = scene.qpos(np.asarray(log.xi, dtype=np.float64)[rows], quat, servo, push)
+    return scene.poses(qpos)
+
+
 def _time_ns(t: np.ndarray) -> np.ndarray:
     """Seconds -> integer nanoseconds (int64), rounded."""
     return np.round(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
@@ -222,7 +409,8 @@ class _Series:
         self.base = base  # "step": one row per control step; "exc": per excitation sample
 
 
-def _plan(log: FlightLog, geometry: RotorGeometry) -> dict[str, Any]:
+def _plan(log: FlightLog, geometry: RotorGeometry, scene: _ModelScene,
+          video: EncodedVideo | None) -> dict[str, Any]:
     """Everything to send, as arrays, before the file is opened."""
     n = log.t.size
     t_ns = _time_ns(log.t)
@@ -296,28 +484,23 @@ def _plan(log: FlightLog, geometry: RotorGeometry) -> dict[str, Any]:
     idx = np.arange(0, n, stride)
     if idx[-1] != n - 1:
         idx = np.append(idx, n - 1)
-    if log.quat is not None:
-        quat = np.asarray(log.quat, dtype=np.float64)[idx]
-    else:
-        eta = np.asarray(log.eta, dtype=np.float64)[idx]
-        finite = np.all(np.isfinite(eta), axis=1)
-        quat = np.full((idx.size, 4), np.nan)
-        if finite.any():
-            quat[finite] = [frames.euler_to_quat(e) for e in eta[finite]]
+    quat = _log_quat(log, idx)
     pos = np.asarray(log.xi, dtype=np.float64)[idx]
     ok = np.all(np.isfinite(quat), axis=1) & np.all(np.isfinite(pos), axis=1)
     ok &= np.linalg.norm(np.nan_to_num(quat), axis=1) > 0
-    rotor_q = None
+    rotor_q = servo = push = None
     if log.servo is not None:
         servo = np.asarray(log.servo, dtype=np.float64)[idx]
         push = np.asarray(log.push, dtype=np.float64)[idx]
         ok &= np.all(np.isfinite(servo), axis=1) & np.all(np.isfinite(push), axis=1)
-        rotor_q = rotor_quaternions(geometry, servo[ok], push[ok])
+        servo, push = servo[ok], push[ok]
+        rotor_q = rotor_quaternions(geometry, servo, push)
     thrust = None
     if log.thrust is not None:
         thrust = np.nan_to_num(np.asarray(log.thrust, dtype=np.float64)[idx][ok])
     idx, quat, pos = idx[ok], quat[ok], pos[ok]
     quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    body_pos, body_quat = scene.poses(scene.qpos(pos, quat, servo, push))
 
     events = sorted(((float(t), str(level).upper(), str(text)) for t, level, text in log.events),
                     key=lambda e: e[0])
@@ -342,6 +525,10 @@ def _plan(log: FlightLog, geometry: RotorGeometry) -> dict[str, Any]:
         "scene_pos": pos,
         "rotor_quat_wxyz": rotor_q,
         "thrust": thrust,
+        "scene": scene,
+        "body_pos": body_pos,
+        "body_quat_wxyz": body_quat,
+        "video": video,
         "paths": {
             "/world/reference_path": _decimate_path(np.asarray(log.xi_d, dtype=np.float64)),
             "/world/flown_path": _decimate_path(np.asarray(log.xi, dtype=np.float64)),
@@ -446,24 +633,17 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
             columns = columns.partition(lengths=np.full(rows, k))
         rec.send_columns(s.path, indexes=bases[s.base], columns=columns)
 
-    # 3D scene: static geometry.
+    # 3D scene: static geometry (the model's geoms in their bodies' frames).
     rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    scene: _ModelScene = plan["scene"]
+    _send_geoms(rec, scene)
     n_rotors = geometry.position.shape[0]
-    rec.log(f"{VEHICLE}/core", rr.Boxes3D(half_sizes=[CORE_HALF_SIZES], colors=[(60, 60, 60)],
-                                          fill_mode="solid"), static=True)
-    rec.log(f"{VEHICLE}/arms", rr.LineStrips3D(
-        [[[0.0, 0.0, 0.0], list(p)] for p in geometry.position], radii=0.008,
-        colors=[(40, 40, 40)]), static=True)
     # A marker of the body x axis (forward), so that yaw can be seen.
     rec.log(f"{VEHICLE}/forward", rr.Arrows3D(vectors=[[0.15, 0.0, 0.0]],
                                               colors=[_AXIS_COLORS[0]], radii=0.005),
             static=True)
     for i in range(n_rotors):
         rotor = f"{VEHICLE}/rotor{i + 1}"
-        color = _ROTOR_COLORS[i % len(_ROTOR_COLORS)]
-        rec.log(f"{rotor}/disc", rr.Ellipsoids3D(
-            half_sizes=[[PROP_RADIUS, PROP_RADIUS, 0.004]], colors=[color + (110,)],
-            fill_mode="solid"), static=True)
         if plan["rotor_quat_wxyz"] is None:
             q = _rot_to_quat(geometry.arm_rotation[i])
             rec.log(rotor, rr.Transform3D(translation=geometry.position[i],
@@ -480,6 +660,11 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
                        rr.TimeColumn(STEP_TIMELINE, sequence=step[idx])]
         rec.send_columns(VEHICLE, indexes=scene_index, columns=rr.Transform3D.columns(
             translation=plan["scene_pos"], quaternion=_xyzw(plan["scene_quat_wxyz"])))
+        for body in scene.moving:
+            rec.send_columns(scene.body_path(body), indexes=scene_index,
+                             columns=rr.Transform3D.columns(
+                                 translation=plan["body_pos"][:, body],
+                                 quaternion=_xyzw(plan["body_quat_wxyz"][:, body])))
         rotor_q = plan["rotor_quat_wxyz"]
         for i in range(n_rotors):
             rotor = f"{VEHICLE}/rotor{i + 1}"
@@ -496,6 +681,18 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
                                      vectors=vectors, colors=np.tile(color, (idx.size, 1)),
                                      radii=np.full(idx.size, 0.006)))
 
+    # The video, on the same timelines (frame k shows the state at t = k dt).
+    video = plan["video"]
+    if video is not None:
+        steps = np.asarray(video.steps, dtype=np.int64)
+        rec.log(VIDEO, rr.VideoStream(codec=rr.VideoCodec.H264), static=True)
+        rec.send_columns(VIDEO, indexes=[
+            rr.TimeColumn(TIMELINE, duration=_time_ns(steps * log.dt).astype("timedelta64[ns]")),
+            rr.TimeColumn(STEP_TIMELINE, sequence=steps),
+        ], columns=rr.VideoStream.columns(
+            sample=[np.frombuffer(bytes(b), dtype=np.uint8) for b in video.samples],
+            is_keyframe=np.asarray(video.keyframes, dtype=bool)))
+
     # Events.
     events = plan["events"]
     if events:
@@ -504,6 +701,51 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
             rr.TimeColumn(TIMELINE, duration=_time_ns(times).astype("timedelta64[ns]")),
             rr.TimeColumn(STEP_TIMELINE, sequence=np.round(times / log.dt).astype(np.int64)),
         ], columns=rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]))
+
+
+def _rgba8(rgba: np.ndarray) -> tuple[int, int, int, int]:
+    r, g, b, a = (int(round(255 * min(max(float(c), 0.0), 1.0))) for c in rgba)
+    return (r, g, b, a)
+
+
+def _send_geoms(rec: rr.RecordingStream, scene: _ModelScene) -> None:
+    """Each drawn geom as a static shape at ``{body}/{geom}``, placed by its pose in the body
+    frame (``geom_pos``, ``geom_quat``); bodies welded to the world get their static pose."""
+    import mujoco
+
+    m = scene.model
+    gt = mujoco.mjtGeom
+    for body in scene.fixed:
+        rec.log(scene.body_path(body), rr.Transform3D(
+            translation=scene.static_pos[body],
+            quaternion=rr.Quaternion(xyzw=_xyzw(scene.static_quat[body]))), static=True)
+    for g, path, _ in scene.geoms:
+        kind, size = int(m.geom_type[g]), np.asarray(m.geom_size[g], dtype=np.float64)
+        color = [_rgba8(scene.rgba[g])]
+        if kind == gt.mjGEOM_BOX:
+            shape = rr.Boxes3D(half_sizes=[size], colors=color, fill_mode="solid")
+        elif kind == gt.mjGEOM_SPHERE:
+            shape = rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=color,
+                                    fill_mode="solid")
+        elif kind == gt.mjGEOM_ELLIPSOID:
+            shape = rr.Ellipsoids3D(half_sizes=[size], colors=color, fill_mode="solid")
+        elif kind == gt.mjGEOM_CAPSULE:  # Rerun's capsule runs from 0 to +length along z
+            shape = rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]],
+                                  translations=[[0.0, 0.0, -size[1]]], colors=color,
+                                  fill_mode="solid")
+        elif kind == gt.mjGEOM_CYLINDER:
+            shape = rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], colors=color,
+                                   fill_mode="solid")
+        else:  # mesh: vertices in the geom frame
+            mesh = int(m.geom_dataid[g])
+            v0, nv = int(m.mesh_vertadr[mesh]), int(m.mesh_vertnum[mesh])
+            f0, nf = int(m.mesh_faceadr[mesh]), int(m.mesh_facenum[mesh])
+            shape = rr.Mesh3D(vertex_positions=m.mesh_vert[v0:v0 + nv],
+                              triangle_indices=m.mesh_face[f0:f0 + nf],
+                              albedo_factor=color[0])
+        rec.log(path, rr.Transform3D(translation=m.geom_pos[g],
+                                     quaternion=rr.Quaternion(xyzw=_xyzw(m.geom_quat[g]))),
+                shape, static=True)
 
 
 def _blueprint(plan: dict[str, Any]) -> rrb.Blueprint:
@@ -547,12 +789,21 @@ def _blueprint(plan: dict[str, Any]) -> rrb.Blueprint:
          "feasible"]),
         container=lambda *v, name: rrb.Grid(*v, grid_columns=2, name=name))
 
-    left = rrb.Vertical(
-        rrb.Spatial3DView(origin=WORLD, name="Scene"),
-        rrb.TextLogView(origin=EVENTS, name="Events"),
-        row_shares=[4, 1],
-    )
-    layout = rrb.Horizontal(left, rrb.Tabs(*tabs, active_tab=0), column_shares=[1, 1]) \
+    floor = plan["scene"].floor
+    grid = None
+    if floor is not None:
+        grid = rrb.archetypes.LineGrid3D(visible=True, spacing=GRID_SPACING,
+                                         plane=rr.components.Plane3D(floor[0], floor[1]))
+    view3d = rrb.Spatial3DView(origin=WORLD, name="Scene", line_grid=grid)
+    video = plan["video"]
+    if video is not None:
+        top = rrb.Horizontal(view3d, rrb.Spatial2DView(origin=VIDEO,
+                                                        name=f"Camera {video.camera}"))
+    else:
+        top = view3d
+    left = rrb.Vertical(top, rrb.TextLogView(origin=EVENTS, name="Events"), row_shares=[4, 1])
+    shares = [3, 2] if video is not None else [1, 1]
+    layout = rrb.Horizontal(left, rrb.Tabs(*tabs, active_tab=0), column_shares=shares) \
         if tabs else left
     return rrb.Blueprint(layout, rrb.TimePanel(timeline=TIMELINE, state="expanded"),
                          collapse_panels=False)
@@ -655,7 +906,8 @@ def summarise_rrd(path: str | os.PathLike[str]) -> dict[str, Any]:
         ({"eta": [3] rad, "xi": [3] m} at the last row, or None each); ``rms_last_15s``
         ({"window_s": [t0, t1], "eta": [3] rad, "xi": [3] m} over the last `RMS_WINDOW_S` s,
         or None if the log holds less: a shorter flight, or a ``log_window`` log);
-        ``events`` ([[t s, level, text], ...] in time order).
+        ``events`` ([[t s, level, text], ...] in time order); ``video_frames`` (frames of
+        the ``/video`` stream on ``sim_time``, or None without a video).
 
     Raises:
         ValueError: ``path`` is missing, a folder, or not an .rrd file (the message names it).
@@ -680,7 +932,7 @@ def summarise_rrd(path: str | os.PathLike[str]) -> dict[str, Any]:
         if chunk.is_static or TIMELINE not in chunk.timeline_names:
             continue
         by_entity.setdefault(entity, []).append(chunk)
-        if entity.startswith("/plots/"):
+        if entity.startswith("/plots/") or entity == VIDEO:
             rows[entity] = rows.get(entity, 0) + chunk.num_rows
         if chunk.num_rows:
             t = _ns(chunk.to_record_batch().column(TIMELINE))
@@ -714,6 +966,7 @@ def summarise_rrd(path: str | os.PathLike[str]) -> dict[str, Any]:
         events += [[int(a) / 1e9, b, c] for a, b, c in zip(t, level, text)]
     events.sort(key=lambda e: e[0])
 
+    video_frames = rows.pop(VIDEO, None)
     return {
         "path": str(path),
         "application_id": store.application_id,
@@ -726,6 +979,7 @@ def summarise_rrd(path: str | os.PathLike[str]) -> dict[str, Any]:
         "final_error": final,
         "rms_last_15s": rms,
         "events": events,
+        "video_frames": video_frames,
     }
 
 
@@ -791,7 +1045,12 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines.append(f"  series ({len(rows)}):")
     width = max((len(k) for k in rows), default=0)
     lines += [f"    {k:<{width}}  {v:>7} rows" for k, v in rows.items()]
+    if summary.get("video_frames") is not None:
+        lines.append(f"  video: {summary['video_frames']} frames ({VIDEO})")
     others = [e for e in summary.get("entities", []) if e not in rows]
+    model = [e for e in others if e.startswith(BODIES + "/")]
+    if model:  # the model's bodies and geoms: counted, not listed
+        others = [e for e in others if e not in model] + [f"{BODIES}/* ({len(model)})"]
     if others:
         lines.append(f"  other entities ({len(others)}): " + ", ".join(others))
     events = summary.get("events") or []
