@@ -1,6 +1,6 @@
 """tiltquad benchmarks: medians and ratios measured in one run, on this machine.
 
-    python scripts/bench.py [--only paper,estimator,mujoco,integrator,allocation]
+    python scripts/bench.py [--only paper,estimator,mujoco,integrator,allocation,video]
                             [--duration 20]
 
 * paper: wall time of the paper's 20 s flight on the paper plant, AFTNC and ANC (m1 = 512,
@@ -15,6 +15,9 @@
   integrator: wall time and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
+* video: the offscreen renderer's cost per frame by size and quality, x264's cost per frame by
+  preset, and the MuJoCo flight's wall time and .rrd write time without and with a 640x480,
+  30 fps video (tiltquad.video). Not in the default set (run with --only video).
 
 Timings are medians over repeated calls; the machine is shared, so compare ratios measured
 in the same run rather than numbers across runs.
@@ -245,6 +248,110 @@ def bench_allocation() -> None:
               f"p99 {r['p99_us']:7.1f} us")
 
 
+def bench_video(duration: float, size: str = "640x480", fps: float = 30.0,
+                frames: int = 40) -> None:
+    """Video recording: the renderer per frame (median of ``frames`` renders of a tilted
+    vehicle), the encoder per frame (frames of a real flight), and the flight's wall time and
+    .rrd write time with and without a video."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from tiltquad import video
+    from tiltquad.allocation import Allocator
+    from tiltquad.control import make_controller
+    from tiltquad.plants import MujocoPlant
+    from tiltquad.rerun_log import write_rrd
+    from tiltquad.sim import simulate
+
+    backend = video.check_backend()
+    renderer_name = "?"
+    plant = MujocoPlant()
+    plant.set_state(xi=np.array([0.2, -0.1, 0.3]), eta=np.array([0.3, -0.2, 0.5]))
+    data = plant.render_data()
+    print(f"== video: {backend} backend, {duration:g} s MuJoCo flight, {size} at {fps:g} fps "
+          f"(rendering: median of {frames} frames) ==")
+    for wh in ("320x240", "640x480", "1280x720"):
+        for quality in video.QUALITIES:
+            if quality == "full" and wh == "1280x720":
+                continue
+            w, h = video.parse_size(wh)
+            r = video.OffscreenRenderer(plant.render_model, w, h, "track", quality, backend)
+            if renderer_name == "?":
+                renderer_name = r.gl_renderer
+            r.render(data)
+            times = []
+            for _ in range(frames):
+                t0 = time.perf_counter()
+                r.render(data)
+                times.append(time.perf_counter() - t0)
+            r.close()
+            print(f"render {wh:9s} {quality:4s}  median {statistics.median(times) * 1e3:6.1f} ms"
+                  f"   min {min(times) * 1e3:6.1f} ms   per frame")
+    print(f"(OpenGL renderer: {renderer_name})")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        # Frames of a real flight, kept as pixels here only to time the encoder alone.
+        keep: list[np.ndarray] = []
+        opts = video.video_options(Path(tmp) / "clip.mp4", fps=fps, size=size,
+                                   model=plant.render_model, dt=plant.dt)
+        with video.VideoRecorder(plant, opts, on_frame=lambda k, rgb: keep.append(rgb.copy())) \
+                as rec:
+            simulate(plant, make_controller("aftnc", plant.params), 3.0,
+                     allocator=Allocator(plant.model), hook=rec, hook_every=rec.every)
+        import av
+
+        for preset in ("ultrafast", "veryfast", "medium"):
+            path = Path(tmp) / f"{preset}.mp4"
+            with av.open(str(path), mode="w") as out:
+                stream = out.add_stream(video.ENCODER, rate=round(fps))
+                stream.width, stream.height, stream.pix_fmt = *keep[0].shape[1::-1], "yuv420p"
+                stream.codec_context.max_b_frames = 0
+                stream.options = {"preset": preset, "crf": str(video.DEFAULT_CRF)}
+                t0 = time.perf_counter()
+                for i, rgb in enumerate(keep):
+                    frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+                    frame.pts = i
+                    for packet in stream.encode(frame):
+                        out.mux(packet)
+                for packet in stream.encode():
+                    out.mux(packet)
+                elapsed = time.perf_counter() - t0
+            print(f"encode {size} x264 {preset:9s} {elapsed / len(keep) * 1e3:6.1f} ms per frame"
+                  f"   {os.path.getsize(path) / len(keep) / 1e3:6.1f} kB per frame")
+
+        # The flight without and with the recorder, and its .rrd.
+        controller = make_controller("aftnc", plant.params)
+        start = time.perf_counter()
+        log = simulate(plant, controller, duration, allocator=Allocator(plant.model))
+        plain = time.perf_counter() - start
+        start = time.perf_counter()
+        write_rrd(log, Path(tmp) / "plain.rrd", plant.geometry, model=plant.render_model)
+        rrd_plain = time.perf_counter() - start
+        opts = video.video_options(Path(tmp) / "flight.mp4", fps=fps, size=size,
+                                   model=plant.render_model, dt=plant.dt)
+        start = time.perf_counter()
+        with video.VideoRecorder(plant, opts, keep_samples=True) as rec:
+            log_v = simulate(plant, make_controller("aftnc", plant.params), duration,
+                             allocator=Allocator(plant.model), hook=rec, hook_every=rec.every)
+        recorded = time.perf_counter() - start
+        start = time.perf_counter()
+        write_rrd(log_v, Path(tmp) / "video.rrd", plant.geometry, model=plant.render_model,
+                  video=rec.encoded)
+        rrd_video = time.perf_counter() - start
+        n = rec.frames
+        print(f"flight {duration:g} s without video: {plain:6.2f} s wall (loop {log.wall_s:.2f} s)"
+              f"   status {log.status}")
+        print(f"flight {duration:g} s with video:    {recorded:6.2f} s wall (loop "
+              f"{log_v.wall_s:.2f} s, {n} frames: render {rec.render_s / n * 1e3:.1f} ms + "
+              f"encode {rec.encode_s / n * 1e3:.1f} ms per frame)   status {log_v.status}")
+        mb = 1e6
+        print(f"MP4 {os.path.getsize(opts.path) / mb:.2f} MB; .rrd without video "
+              f"{os.path.getsize(Path(tmp) / 'plain.rrd') / mb:.2f} MB written in "
+              f"{rrd_plain:.2f} s, with video {os.path.getsize(Path(tmp) / 'video.rrd') / mb:.2f}"
+              f" MB in {rrd_video:.2f} s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", default="paper,estimator,mujoco,integrator,allocation")
@@ -261,6 +368,8 @@ def main() -> None:
         bench_integrator(args.duration)
     if "allocation" in parts:
         bench_allocation()
+    if "video" in parts:
+        bench_video(args.duration)
 
 
 if __name__ == "__main__":

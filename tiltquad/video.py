@@ -46,6 +46,7 @@ import numpy as np
 __all__ = [
     "BackendError",
     "EncodedVideo",
+    "OffscreenRenderer",
     "VideoOptions",
     "VideoRecorder",
     "check_backend",
@@ -75,7 +76,7 @@ MIN_SIDE = 16
 DEFAULT_CAMERA = "track"
 """The camera of models/tiltquad.xml that follows the vehicle (``mode="trackcom"``)."""
 QUALITIES = ("fast", "full")
-"""Rendering settings: ``fast`` (default) draws without shadows, reflections, skybox and
+"""Rendering settings: ``fast`` (default) draws without shadows, reflections and
 multisampling, a fraction of the cost on a software renderer and hardly different from the
 tracking camera; ``full`` uses the model's own visual settings."""
 BACKENDS = ("egl", "osmesa")
@@ -346,14 +347,26 @@ def check_backend() -> str:
 # Rendering
 
 
-class _Renderer:
-    """Offscreen renderer of one camera of ``model`` at width x height pixels (RGB, top row
-    first), on its own GL context of ``backend``."""
+class OffscreenRenderer:
+    """Offscreen renderer of one camera of a MuJoCo model, on its own OpenGL context.
 
-    def __init__(self, model, width: int, height: int, camera: str, quality: str,
-                 backend: str) -> None:
+    Args:
+        model: the MuJoCo model (its visual settings are read, and left as they were).
+        width, height: image size, pixels.
+        camera: name of a camera of the model.
+        quality: one of `QUALITIES`.
+        backend: ``egl``, ``osmesa`` or ``glfw``; default `check_backend`'s choice.
+
+    Attributes:
+        gl_renderer: the OpenGL renderer's name (e.g. ``llvmpipe``: software rendering).
+    """
+
+    def __init__(self, model, width: int, height: int, camera: str = DEFAULT_CAMERA,
+                 quality: str = "fast", backend: str | None = None) -> None:
         import mujoco
 
+        if backend is None:
+            backend = check_backend()
         self.model = model
         self.width, self.height = width, height
         self._ctx = _context_class(backend)(width, height)
@@ -374,6 +387,12 @@ class _Renderer:
         finally:
             vis.global_.offwidth, vis.global_.offheight, vis.quality.offsamples = saved
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
+        try:
+            from OpenGL import GL
+
+            self.gl_renderer = GL.glGetString(GL.GL_RENDERER).decode(errors="replace")
+        except Exception:  # only informative
+            self.gl_renderer = "unknown"
         self._rect = mujoco.MjrRect(0, 0, width, height)
         self._scene = mujoco.MjvScene(model, maxgeom=10000)
         self._option = mujoco.MjvOption()
@@ -382,8 +401,8 @@ class _Renderer:
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._camera.fixedcamid = _camera_id(model, camera)
         flags = mujoco.mjtRndFlag
-        self._flags = ([(flags.mjRND_SHADOW, 0), (flags.mjRND_REFLECTION, 0),
-                        (flags.mjRND_SKYBOX, 0)] if quality == "fast" else [])
+        self._flags = ([(flags.mjRND_SHADOW, 0), (flags.mjRND_REFLECTION, 0)]
+                       if quality == "fast" else [])
         self._pixels = np.empty((height, width, 3), dtype=np.uint8)
 
     def render(self, data) -> np.ndarray:
@@ -535,7 +554,7 @@ class VideoRecorder:
         self._closed = False
         self._stack = ExitStack()
         try:
-            self._renderer = _Renderer(model, options.width, options.height, options.camera,
+            self._renderer = OffscreenRenderer(model, options.width, options.height, options.camera,
                                        options.quality, backend)
             self._stack.callback(self._renderer.close)
             self._open_encoder(crf, preset)
