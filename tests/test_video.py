@@ -237,6 +237,10 @@ def test_recorder_checks_options_against_the_plant(backend, tmp_path):
                     video.VideoOptions(tmp_path / "c.mp4", width=161)):
         with pytest.raises(ValueError):
             video.VideoRecorder(plant, options)
+    from tiltquad.plants import PaperPlant
+
+    with pytest.raises(ValueError, match="needs a MuJoCo plant"):
+        video.VideoRecorder(PaperPlant(plant.params), video.VideoOptions(tmp_path / "d.mp4"))
     assert list(tmp_path.iterdir()) == []
 
 

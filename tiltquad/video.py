@@ -518,14 +518,17 @@ class VideoRecorder:
 
     Raises:
         ValueError: ``options`` do not fit the plant (camera missing, fps above the control
-            rate); nothing is written then.
+            rate) or the plant has no render model (the paper plant); nothing is written then.
         BackendError: no OpenGL backend or no encoder (`check_backend`).
     """
 
     def __init__(self, plant: Any, options: VideoOptions, *, keep_samples: bool = False,
                  on_frame: Callable[[int, np.ndarray], None] | None = None,
                  crf: int = DEFAULT_CRF, preset: str = DEFAULT_PRESET) -> None:
-        model = plant.render_model
+        model = getattr(plant, "render_model", None)
+        if model is None or not callable(getattr(plant, "render_data", None)):
+            raise ValueError(f"a video needs a MuJoCo plant (render_model, render_data), got "
+                             f"{type(plant).__name__}")
         self.dt = float(plant.dt)
         _parse_fps(options.fps, self.dt)
         _camera_id(model, options.camera)
