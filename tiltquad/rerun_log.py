@@ -183,11 +183,8 @@ def _check_log(log: FlightLog) -> None:
         raise ValueError(f"FlightLog.dt must be a positive number of seconds, got {log.dt!r}")
     n = t.size
     shapes: dict[str, tuple[int, ...]] = {
-        name: (n, 3)
-        for name in ("eta", "eta_d", "xi", "xi_d", "force", "torque", "f13_hat", "f13_true",
-                     "f2_hat", "f2_true")
+        name: (n, 3) for name in ("eta", "eta_d", "xi", "xi_d", "force", "torque")
     }
-    shapes.update({name: (n,) for name in ("w_c_norm", "w_b_norm", "l1_norm", "l2_norm")})
     ne = np.asarray(log.exc_t).shape
     if len(ne) != 1:
         raise ValueError(f"FlightLog.exc_t must be 1-D, got shape {ne}")
@@ -196,6 +193,9 @@ def _check_log(log: FlightLog) -> None:
     optional = {"quat": (n, 4), "servo": (n, 4), "push": (n, 4), "rotor_speed": (n, 4),
                 "thrust": (n, 4), "wrench_achieved": (n, 6), "alloc_margin": (n,),
                 "alloc_feasible": (n,)}
+    # The controller's signals: None when the controller does not log them.
+    optional.update({name: (n, 3) for name in ("f13_hat", "f13_true", "f2_hat", "f2_true")})
+    optional.update({name: (n,) for name in ("w_c_norm", "w_b_norm", "l1_norm", "l2_norm")})
     for name, shape in (shapes | optional).items():
         value = getattr(log, name)
         if value is None and name in optional:
@@ -435,7 +435,8 @@ def _plan(log: FlightLog, geometry: RotorGeometry, scene: _ModelScene,
                                ("w_b_norm", "‖Ŵ_b‖", _AXIS_COLORS[1]),
                                ("l1_norm", "‖L1‖", _AXIS_COLORS[2]),
                                ("l2_norm", "‖L2‖", _ROTOR_COLORS[1])):
-        add(f"/plots/nn/{name}", getattr(log, name), [label], [color])
+        if getattr(log, name) is not None:
+            add(f"/plots/nn/{name}", getattr(log, name), [label], [color])
 
     exc_ok = np.isfinite(np.asarray(log.exc_t, dtype=np.float64))
     exc_t = np.asarray(log.exc_t, dtype=np.float64)[exc_ok]
@@ -447,13 +448,19 @@ def _plan(log: FlightLog, geometry: RotorGeometry, scene: _ModelScene,
     add("/plots/excitation/rank", rank, ["rank(P1)", "rank(P2)"],
         [_AXIS_COLORS[0], _AXIS_COLORS[2]], base="exc")
 
-    for i, (axis, sym) in enumerate(zip(AXES_ETA, sym_eta)):
-        add(f"/plots/estimates/f13/{axis}",
-            np.column_stack([log.f13_hat[:, i], log.f13_true[:, i]]),
-            [f"F13_{sym} estimate (N m)", f"F13_{sym} true (N m)"], [_ACTUAL, _TRUE])
-    for i, axis in enumerate(AXES_XI):
-        add(f"/plots/estimates/f2/{axis}", np.column_stack([log.f2_hat[:, i], log.f2_true[:, i]]),
-            [f"F2_{axis} estimate (m/s²)", f"F2_{axis} true (m/s²)"], [_ACTUAL, _TRUE])
+    def pair(est, true, i):
+        nan = np.full(n, np.nan)
+        return np.column_stack([nan if est is None else est[:, i],
+                                nan if true is None else true[:, i]])
+
+    if log.f13_hat is not None or log.f13_true is not None:
+        for i, (axis, sym) in enumerate(zip(AXES_ETA, sym_eta)):
+            add(f"/plots/estimates/f13/{axis}", pair(log.f13_hat, log.f13_true, i),
+                [f"F13_{sym} estimate (N m)", f"F13_{sym} true (N m)"], [_ACTUAL, _TRUE])
+    if log.f2_hat is not None or log.f2_true is not None:
+        for i, axis in enumerate(AXES_XI):
+            add(f"/plots/estimates/f2/{axis}", pair(log.f2_hat, log.f2_true, i),
+                [f"F2_{axis} estimate (m/s²)", f"F2_{axis} true (m/s²)"], [_ACTUAL, _TRUE])
 
     demanded = np.column_stack([log.force, log.torque])
     units = ("N", "N", "N", "N m", "N m", "N m")
