@@ -57,3 +57,51 @@ def test_node_counts_and_bad_arguments():
         RBFNetwork.halton(1, [0], [1])
     with pytest.raises(ValueError, match="hi > lo"):
         RBFNetwork.halton(4, [0, 1], [1, 1])
+
+
+def _scipy_halton(n, d, seed):
+    from scipy.stats import qmc  # the oracle; the package itself never imports scipy.stats
+
+    return qmc.Halton(d=d, scramble=True, seed=seed).random(n)
+
+
+@pytest.mark.parametrize("d", [1, 2, 5, 6, 8, 11])
+@pytest.mark.parametrize("seed", [0, 3, 2**40 + 7])
+def test_scrambled_halton_matches_scipy(d, seed):
+    from tiltquad.rbf import scrambled_halton
+
+    n = 700  # past 3^5 and 5^4: the third digit of the small bases is scrambled too
+    # Integer seeds, and generators spawned as the controllers spawn theirs.
+    np.testing.assert_allclose(scrambled_halton(n, d, seed), _scipy_halton(n, d, seed),
+                               rtol=0, atol=1e-12)
+    ours = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+    theirs = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+    np.testing.assert_allclose(scrambled_halton(n, d, ours), _scipy_halton(n, d, theirs),
+                               rtol=0, atol=1e-12)
+    # Both spawn a child of the given generator and leave its own stream where it was.
+    assert ours.bit_generator.seed_seq.n_children_spawned == 1
+    assert theirs.bit_generator.seed_seq.n_children_spawned == 1
+    assert ours.random() == theirs.random()
+
+
+def test_network_centres_are_scipys_halton_points_on_the_box():
+    # The centres of every controller network, as make_controller builds them.
+    nets = [*rotational_networks(512, seed=4), translational_network(125, seed=4)]
+    seqs = [*np.random.SeedSequence(4).spawn(3), np.random.SeedSequence(4).spawn(4)[3]]
+    for net, seq in zip(nets, seqs):
+        expected = 2.0 * _scipy_halton(net.size, net.input_dim, np.random.default_rng(seq)) - 1
+        np.testing.assert_allclose(net.centres, expected, rtol=0, atol=2e-12)  # box side 2
+
+
+def test_scrambled_halton_points_are_stratified():
+    # Owen's scrambling permutes digits: the first b^k points of base b still fall one per
+    # interval [j/b^k, (j+1)/b^k) in each coordinate.
+    from tiltquad.rbf import scrambled_halton
+
+    x = scrambled_halton(125, 3, seed=9)
+    for j, base in enumerate((2, 3, 5)):
+        count = base ** int(np.log(125) / np.log(base) + 1e-9)
+        cells = np.floor(x[:count, j] * count).astype(int)
+        assert sorted(cells) == list(range(count))
+    with pytest.raises(TypeError, match="seed"):
+        scrambled_halton(4, 2, seed=1.5)

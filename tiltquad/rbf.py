@@ -14,13 +14,75 @@ sets, so networks that share an input are still linearly independent functions.
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import qmc
 
 from . import _kernels
+
+
+def _first_primes(count: int) -> list[int]:
+    """The first ``count`` primes (the bases of a ``count``-dimensional Halton sequence)."""
+    primes: list[int] = []
+    k = 2
+    while len(primes) < count:
+        if all(k % p for p in primes if p * p <= k):
+            primes.append(k)
+        k += 1
+    return primes
+
+
+def _owned_generator(seed: int | np.random.Generator | None) -> np.random.Generator:
+    """The generator a scrambled Halton sequence draws its permutations from: a new one from
+    an integer seed (or None: OS entropy), or the first child spawned from a given
+    `numpy.random.Generator` (so the caller's generator is not advanced; its seed sequence
+    records the spawn)."""
+    if isinstance(seed, np.random.Generator):
+        return seed.spawn(1)[0]
+    if seed is None or (isinstance(seed, numbers.Integral) and not isinstance(seed, bool)):
+        return np.random.default_rng(seed)
+    raise TypeError(f"seed must be an integer >= 0 or a numpy Generator, got {seed!r}")
+
+
+def _digit_permutations(base: int, rng: np.random.Generator) -> np.ndarray:
+    """Random permutations of the digits 0..base-1, one per digit position that a double
+    resolves (base^-k > 2^-54), shape (count, base), int64; row k scrambles digit k + 1."""
+    count = math.ceil(54 / math.log2(base)) - 1
+    perms = np.repeat(np.arange(base, dtype=np.int64)[None], count, axis=0)
+    for row in perms:
+        rng.shuffle(row)
+    return perms
+
+
+def _scrambled_radical_inverse(n: int, base: int, perms: np.ndarray) -> np.ndarray:
+    """Points 0..n-1 of the van der Corput sequence in ``base`` with digit k of each index
+    replaced by ``perms[k][digit]`` (Owen's randomised Halton), shape (n,), in [0, 1)."""
+    quotient = np.arange(n, dtype=np.int64)
+    out = np.zeros(n)
+    scale = 1.0 / base
+    for perm in perms:
+        quotient, digit = np.divmod(quotient, base)
+        out += perm[digit] * scale
+        scale /= base
+    return out
+
+
+def scrambled_halton(n: int, d: int, seed: int | np.random.Generator | None = 0) -> np.ndarray:
+    """The first ``n`` points of a ``d``-dimensional scrambled Halton sequence in [0, 1)^d,
+    shape (n, d): dimension j is the van der Corput sequence in the j-th prime base with
+    random digit permutations (Owen 2017, "A randomized Halton algorithm in R").
+
+    ``seed`` is an integer >= 0 or a `numpy.random.Generator` (a child is spawned from it).
+    The permutations are drawn in the order and from the generator that
+    ``scipy.stats.qmc.Halton(d, scramble=True, seed=seed).random(n)`` uses, so the points are
+    the same as scipy's."""
+    rng = _owned_generator(seed)
+    perms = [_digit_permutations(base, rng) for base in _first_primes(d)]
+    return np.array([_scrambled_radical_inverse(n, base, p)
+                     for base, p in zip(_first_primes(d), perms)]).T.reshape(n, d)
 
 
 class _Compiled:
@@ -103,20 +165,20 @@ class RBFNetwork(_Compiled):
         lo: np.ndarray,
         hi: np.ndarray,
         *,
-        seed: int = 0,
+        seed: int | np.random.Generator = 0,
         width_scale: float = 1.0,
     ) -> RBFNetwork:
-        """A network of ``m`` >= 2 nodes with scrambled-Halton centres on the box [lo, hi]
-        (physical units, shape (d,)) and equal widths of ``width_scale`` times the centres'
-        mean nearest-neighbour distance (normalised units)."""
+        """A network of ``m`` >= 2 nodes with scrambled-Halton centres (`scrambled_halton`,
+        seeded by ``seed``) on the box [lo, hi] (physical units, shape (d,)) and equal widths
+        of ``width_scale`` times the centres' mean nearest-neighbour distance (normalised
+        units)."""
         lo = np.asarray(lo, dtype=float)
         hi = np.asarray(hi, dtype=float)
         if m < 2:
             raise ValueError(f"an RBF network needs at least 2 nodes, got m={m}")
         if width_scale <= 0:
             raise ValueError(f"width_scale must be positive, got {width_scale}")
-        sampler = qmc.Halton(d=lo.size, scramble=True, seed=seed)
-        centres = 2.0 * sampler.random(m) - 1.0
+        centres = 2.0 * scrambled_halton(m, lo.size, seed) - 1.0
         dist, _ = cKDTree(centres).query(centres, k=2)
         sigma = width_scale * float(np.mean(dist[:, 1]))
         return cls(centres=centres, widths=np.full(m, sigma), lo=lo, hi=hi)
