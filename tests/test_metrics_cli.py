@@ -54,8 +54,22 @@ def test_metrics_windows_and_values():
 
 
 def test_window_not_reached_is_none():
-    m = flight_metrics(_synthetic_log(duration=3.0), duration=3.0)
-    assert m["rms_eta_5_20"] is None and m["rms_eta_2_5"] is not None
+    m = flight_metrics(_synthetic_log(duration=3.0))
+    assert m["rms_eta_5_20"] is None and m["rms_eta_2_5"] is None
+    assert m["rms_eta_0_2"] == pytest.approx([1.0, 0.0, 2.0])
+
+
+def test_window_the_flight_does_not_cover_is_none():
+    # A 10 s flight covers 0-2 s and 2-5 s, not 5-20 s: no RMS of its 5-10 s fragment.
+    m = flight_metrics(_synthetic_log(duration=10.0))
+    assert m["rms_eta_5_20"] is None and m["rms_xi_5_20"] is None
+    assert isinstance(m["rms_eta_2_5"], list) and isinstance(m["rms_xi_2_5"], list)
+    assert m["rms_eta_2_5"][0] == pytest.approx(np.sqrt((1 + 3000 * 0.01) / 3001), rel=1e-9)
+    # The last-5-s keys are the window 5-10 s, which this log holds.
+    assert m["f13_err_rms_last5"] == pytest.approx([0.5, 0.5, 0.5])
+    # A window that ends 1 ms past the last row is not covered either.
+    m = flight_metrics(_synthetic_log(duration=4.999))
+    assert m["rms_eta_2_5"] is None and m["rms_eta_0_2"] is not None
 
 
 def test_fly_writes_the_metrics_contract(tmp_path, capsys):
@@ -66,6 +80,9 @@ def test_fly_writes_the_metrics_contract(tmp_path, capsys):
     assert CONTRACT <= set(m)
     assert m["status"] == "completed" and m["duration_s"] == pytest.approx(0.3)
     assert m["controller"] == "anc" and m["l1_norm_mean_last5"] is None
+    # A 0.3 s flight covers no tracking window: each is null in the JSON.
+    assert all(m[f"rms_{v}_{w}"] is None for v in ("eta", "xi") for w in ("0_2", "2_5", "5_20"))
+    assert m["f13_err_rms_last5"] is not None  # the whole of a flight shorter than 5 s
     assert "rms_eta_0_2" in capsys.readouterr().out
 
 

@@ -462,7 +462,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise UsageError(f"--metrics and --rrd name the same file {str(args.rrd)!r}")
     setup = setup_flight(args, args.controller)
     log = fly(setup)
-    m = flight_metrics(log, args.duration)
+    m = flight_metrics(log)
     m["events"] = [list(e) for e in log.events]
     print(summary_table({args.controller: {k: v for k, v in m.items() if k != "events"}}))
     for t, level, text in filter(_notable, log.events):
@@ -489,8 +489,7 @@ def compare(setups: list[FlightSetup], out: Path) -> dict[str, dict[str, Any]]:
 
     out.mkdir(parents=True, exist_ok=True)
     logs = [fly(s) for s in setups]
-    duration = setups[0].duration
-    metrics = {log.controller: flight_metrics(log, duration) for log in logs}
+    metrics = {log.controller: flight_metrics(log) for log in logs}
     for log in logs:
         _report_stop(log)
     write_json(out / "metrics.json", metrics)
@@ -575,7 +574,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"tiltquad demo: the paper's {args.duration:g} s 6-DOF scenario (Sect. 4) flown in "
           "MuJoCo by AFTNC, through the allocation solver")
     log = fly(setup)
-    m = flight_metrics(log, args.duration)
+    m = flight_metrics(log)
     print(summary_table({"aftnc": m}))
     _report_stop(log)
     write_json(out / "metrics.json", m)

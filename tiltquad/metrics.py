@@ -16,9 +16,11 @@ The metrics object (a plain dict, JSON-ready: NaN becomes None) is the contract 
                                                  out of reach, and the least margin)
 
 A window [a, b] s is evaluated on the samples with a <= t <= b (so 5_20 of a 20 s run
-includes the last sample); a window the flight did not reach gives None, and so does a window
-the log does not hold from its start (a ``log_window`` log keeps only the last rows). The
-"last5" keys need the log to hold the last 5 s of the flight (or all of a shorter flight).
+includes the last sample), and only when the log holds rows from a to b: any other window is
+None (JSON null), whether the flight ended before b (a 10 s flight has no 5_20, not the RMS of
+its 5-10 s) or the log does not hold a (a ``log_window`` log keeps only the last rows). The
+"last5" keys are the window [max(end - 5, 0), end] s under the same rule: they need the log
+to hold the last 5 s of the flight (or all of a shorter flight).
 saturated_fraction and allocation_margin_min cover every step flown (`FlightLog.stats`), also
 with a ``log_window``. ANC has no P or L: those keys are None for it.
 """
@@ -56,12 +58,16 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def flight_metrics(log: FlightLog, duration: float | None = None) -> dict[str, Any]:
-    """The metrics object of one flight (see the module docstring). ``duration`` is the
-    requested flight time (s): a window past the end of a flight that stopped early is None."""
+def covers(t: np.ndarray, a: float, b: float) -> bool:
+    """Whether the log times ``t`` (s, increasing) hold rows from ``a`` to ``b`` s (to 1 ns):
+    the rule every windowed metric is held to."""
+    return bool(t.size) and float(t[0]) <= a + 1e-9 and float(t[-1]) >= b - 1e-9
+
+
+def flight_metrics(log: FlightLog) -> dict[str, Any]:
+    """The metrics object of one flight (see the module docstring)."""
     t = log.t
     end = log.duration_s
-    requested = end if duration is None else duration
     m: dict[str, Any] = {
         "status": log.status,
         "message": log.message,
@@ -73,14 +79,13 @@ def flight_metrics(log: FlightLog, duration: float | None = None) -> dict[str, A
         "realtime_factor": end / log.wall_s if log.wall_s > 0 else None,
     }
     eta_err, xi_err = log.eta - log.eta_d, log.xi - log.xi_d
-    first = float(t[0]) if t.size else math.inf  # > 0 when a log_window dropped rows
     for a, b in WINDOWS:
         key = f"{a:g}_{b:g}"
-        reached = end >= min(b, requested) - 1e-9 and a < end + 1e-9 and first <= a + 1e-9
+        held = covers(t, a, b)
         mask = _window(t, a, b)
-        m[f"rms_eta_{key}"] = rms(eta_err, mask) if reached else None
-        m[f"rms_xi_{key}"] = rms(xi_err, mask) if reached else None
-    held5 = first <= max(end - 5.0, 0.0) + 1e-9
+        m[f"rms_eta_{key}"] = rms(eta_err, mask) if held else None
+        m[f"rms_xi_{key}"] = rms(xi_err, mask) if held else None
+    held5 = covers(t, max(end - 5.0, 0.0), end)
     last5 = (t >= end - 5.0 - 1e-9) & held5
     m["f13_err_rms_last5"] = rms(log.f13_hat - log.f13_true, last5)
     m["f2_err_rms_last5"] = rms(log.f2_hat - log.f2_true, last5)
