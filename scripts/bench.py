@@ -15,6 +15,10 @@
   integrator: wall time and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
+* cli (only with ``--only cli``): start-up of the `tiltquad` command, each a fresh process,
+  median of 3: ``tiltquad --help``, a usage error, and ``tiltquad fly --controller anc
+  --duration 20 --rrd --metrics`` (whole process, its ``wall_s``, the bare import of mujoco,
+  numba and rerun measured alongside, and what is left: the command's own overhead).
 
 Timings are medians over repeated calls; the machine is shared, so compare ratios measured
 in the same run rather than numbers across runs.
@@ -245,6 +249,45 @@ def bench_allocation() -> None:
               f"p99 {r['p99_us']:7.1f} us")
 
 
+def bench_cli(repeats: int = 3) -> None:
+    """Wall time of `tiltquad` commands, each in a fresh process (median of ``repeats``)."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    script = Path(sys.executable).with_name("tiltquad")
+    command = [str(script)] if script.is_file() else [sys.executable, "-m", "tiltquad.cli"]
+
+    def run(argv: list[str]) -> float:
+        start = time.perf_counter()
+        subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return time.perf_counter() - start
+
+    print(f"== the tiltquad command, each a fresh process (median of {repeats}) ==")
+    help_s = [run(command + ["--help"]) for _ in range(repeats)]
+    usage_s = [run(command + ["fly", "--duration", "-1"]) for _ in range(repeats)]
+    print(f"tiltquad --help                  {statistics.median(help_s):6.2f} s")
+    print(f"tiltquad fly --duration -1       {statistics.median(usage_s):6.2f} s   (usage "
+          "error, exit 2)")
+    with tempfile.TemporaryDirectory() as tmp:
+        rrd, metrics = Path(tmp) / "f.rrd", Path(tmp) / "m.json"
+        fly = command + ["fly", "--controller", "anc", "--duration", "20", "--rrd", str(rrd),
+                         "--metrics", str(metrics)]
+        run(fly)  # warm-up: numba's caches (compiles the kernels on a machine's first run)
+        whole, flight, bare, rest = [], [], [], []
+        for _ in range(repeats):
+            whole.append(run(fly))
+            flight.append(json.loads(metrics.read_text())["wall_s"])
+            bare.append(run([sys.executable, "-c", "import mujoco, numba, rerun"]))
+            rest.append(whole[-1] - flight[-1] - bare[-1])
+    print(f"tiltquad fly --controller anc --duration 20 --rrd --metrics: whole process "
+          f"{statistics.median(whole):5.2f} s, its wall_s {statistics.median(flight):5.2f} s, "
+          f"bare import of mujoco, numba, rerun {statistics.median(bare):5.2f} s; the rest "
+          f"(whole - wall_s - bare, per run) {statistics.median(rest):5.2f} s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", default="paper,estimator,mujoco,integrator,allocation")
@@ -261,6 +304,8 @@ def main() -> None:
         bench_integrator(args.duration)
     if "allocation" in parts:
         bench_allocation()
+    if "cli" in parts:
+        bench_cli()
 
 
 if __name__ == "__main__":

@@ -4,16 +4,27 @@ position tracking (7), F2 estimate against its true value (8), |W_hat_b| (9), |L
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from .io import save_with
 
-from .io import save_with  # noqa: E402
-from .sim import FlightLog  # noqa: E402
+if TYPE_CHECKING:
+    from .sim import FlightLog
+
+
+@functools.cache
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend (files only), imported when a figure is drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 _STYLE = {"aftnc": dict(color="tab:blue"), "anc": dict(color="tab:orange", ls="--")}
 _AXES_ETA = ("phi", "theta", "psi")
@@ -27,6 +38,7 @@ def _label(log: FlightLog) -> str:
 def _finish_axes(fig, axes, names, unit, title, path: Path, *, legend_cols: int,
                  legend_size: int) -> None:
     """Labels, grid, legend and title of a three-axis figure, then save it (PNG) and close."""
+    plt = _pyplot()
     for ax, name in zip(axes, names):
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
@@ -39,6 +51,7 @@ def _finish_axes(fig, axes, names, unit, title, path: Path, *, legend_cols: int,
 
 
 def _three_axes(logs, value, reference, names, unit, title, path: Path, ref_label: str) -> None:
+    plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     for i, ax in enumerate(axes):
         first = True
@@ -52,6 +65,7 @@ def _three_axes(logs, value, reference, names, unit, title, path: Path, ref_labe
 
 
 def _estimate(logs, hat, true, names, unit, title, path: Path) -> None:
+    plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     for i, ax in enumerate(axes):
         for log in logs:
@@ -64,6 +78,7 @@ def _estimate(logs, hat, true, names, unit, title, path: Path) -> None:
 
 
 def _norm(logs, field: str, ylabel: str, title: str, path: Path) -> None:
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.2))
     for log in logs:
         values = getattr(log, field)
@@ -104,6 +119,7 @@ def paper_figures(logs: list[FlightLog], out_dir: str | Path) -> list[Path]:
 def flight_figure(log: FlightLog, path: str | Path) -> Path:
     """One summary figure of a flight (PNG): position and attitude against their references,
     and, for MuJoCo runs, the gimbal angles and rotor thrusts. Returns the path."""
+    plt = _pyplot()
     mujoco_run = log.servo is not None
     rows = 4 if mujoco_run else 2
     fig, axes = plt.subplots(rows, 1, figsize=(8, 2.3 * rows), sharex=True)

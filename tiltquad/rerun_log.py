@@ -32,15 +32,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 
 from . import frames
 from .io import atomic_path
-from .sim import FlightLog
 
-if TYPE_CHECKING:  # tiltquad.model imports mujoco: only load it when a geometry is needed
+if TYPE_CHECKING:  # Rerun is imported by the functions that write (tiltquad.model: mujoco,
+    # tiltquad.sim: numba, only for their types)
+    import rerun as rr
+    import rerun.blueprint as rrb
+
     from .model import RotorGeometry
+    from .sim import FlightLog
 
 __all__ = [
     "write_rrd",
@@ -127,6 +129,8 @@ def write_rrd(
         ValueError: a field of ``log`` has the wrong shape, ``t`` is not finite and increasing,
             or an event is not (t, level, text). The message names the field.
     """
+    import rerun as rr
+
     _check_log(log)
     if geometry is None:
         from .model import load_model, rotor_geometry
@@ -421,6 +425,8 @@ def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 
 def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
     """Send every entity of ``plan`` to ``rec``."""
+    import rerun as rr
+
     log: FlightLog = plan["log"]
     geometry: RotorGeometry = plan["geometry"]
     t_ns, step = plan["t_ns"], plan["step"]
@@ -508,6 +514,8 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
 
 def _blueprint(plan: dict[str, Any]) -> rrb.Blueprint:
     """The default layout: scene and events on the left, tabs of time series on the right."""
+    import rerun.blueprint as rrb
+
     present = {s.path for s in plan["series"]}
 
     def views(paths: Sequence[str], names: Sequence[str]) -> list[rrb.TimeSeriesView]:

@@ -3,18 +3,48 @@ combined into one 6-DOF controller that maps a `State` and a reference to a body
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..state import State, VehicleParams, Wrench
-from ..trajectories import Reference
-from .aftnc import RotationalAFTNC, TranslationalAFTNC
-from .anc import RotationalANC, TranslationalANC
-from .common import ControlOutput, SubsystemOutput
 from .gains import RotationalGains, TranslationalGains
 
+if TYPE_CHECKING:
+    from ..trajectories import Reference
+    from .aftnc import RotationalAFTNC, TranslationalAFTNC
+    from .anc import RotationalANC, TranslationalANC
+    from .common import ControlOutput, SubsystemOutput
+
 CONTROLLERS = ("aftnc", "anc")
+
+#: Names imported on first use: their modules load numba's kernels and the RBF layouts, which
+#: the names above (gains, CONTROLLERS) do not need.
+_LAZY = {
+    "RotationalAFTNC": "aftnc", "TranslationalAFTNC": "aftnc", "RotationalANC": "anc",
+    "TranslationalANC": "anc", "ControlOutput": "common", "SubsystemOutput": "common",
+}
+
+
+def _import_controllers() -> None:
+    """Bind the names of `_LAZY` in this module (importing the controller modules)."""
+    if "ControlOutput" in globals():
+        return
+    from . import aftnc, anc, common
+
+    modules = {"aftnc": aftnc, "anc": anc, "common": common}
+    globals().update({name: getattr(modules[m], name) for name, m in _LAZY.items()})
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        _import_controllers()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
     "CONTROLLERS", "ControlOutput", "Controller", "RotationalAFTNC", "RotationalANC",
@@ -44,6 +74,7 @@ class SixDofController:
     """
 
     def __init__(self, name: str, rotational, translational) -> None:
+        _import_controllers()  # ControlOutput, used by update
         self.name = name
         self.rotational = rotational
         self.translational = translational
@@ -118,6 +149,7 @@ def make_controller(
         raise TypeError(f"seed must be an integer >= 0, got {seed!r}")
     if seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    _import_controllers()
     if name == "aftnc":
         rot = RotationalAFTNC(rotational_gains, dt, seed=seed, fast=fast)
         tra = TranslationalAFTNC(params, translational_gains, dt, seed=seed, fast=fast)

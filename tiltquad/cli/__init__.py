@@ -1,0 +1,303 @@
+"""The `tiltquad` command. Bad arguments give a one-line error naming the value and its allowed
+range, and exit code 2, before any work starts; outputs are written atomically.
+
+    tiltquad fly [--plant mujoco|paper] [--controller aftnc|anc] [FLIGHT OPTIONS]
+                 [--rrd F.rrd] [--metrics F.json]
+    tiltquad compare [--plant mujoco|paper] [FLIGHT OPTIONS] [--out DIR]
+    tiltquad allocate --force FX FY FZ --torque TX TY TZ [--json]
+    tiltquad allocate --check-trajectory paper
+    tiltquad inspect F.rrd
+    tiltquad demo [--out DIR]
+
+FLIGHT OPTIONS: [--duration S] [--dt S] [--seed N] [--model F.xml] [--gain KEY=VALUE ...]
+[--fail-rotor I@T ...] [--lift-floor K] [--stuck-servo NAME@T ...]
+[--sensor-noise SA,SP[,SAD,SPD]] [--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
+
+Exit codes: 0 the flight(s) completed; 1 a flight stopped early (diverged, singularity, floor:
+the message says when and why; its outputs are still written, but never over an existing
+file, see `flight_output`); 2 a usage error; 3 the run failed with an unexpected error (files
+being written are left as they were); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM);
+141 the reader of the standard error went away. When the reader of the standard output goes
+away (``tiltquad fly | head -1``), the rest of the output is dropped and the run still writes
+its files and exits with its own code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import importlib
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from ..control import CONTROLLERS
+from ..faults import parse_gust, parse_rotor_failure, parse_sensor_noise, parse_stuck_joint
+from .common import (
+    EXIT_BROKEN_PIPE,
+    EXIT_COMPLETED,
+    EXIT_FAILED,
+    EXIT_STOPPED,
+    EXIT_USAGE,
+    FAULT_LIFT_FLOOR,
+    GAIN_GROUPS,
+    GAIN_NAMES,
+    PLANTS,
+    TERMINATE_REQUESTED,
+    TERMINATED_TEXT,
+    Parser,
+    Terminated,
+    UsageError,
+    build_gains,
+    check_folder,
+    check_writable,
+    duration,
+    finite,
+    flight_output,
+    gain_item,
+    lift_floor,
+    seconds,
+    seed,
+    summary_table,
+    syntax,
+)
+
+__all__ = [
+    "EXIT_BROKEN_PIPE", "EXIT_COMPLETED", "EXIT_FAILED", "EXIT_STOPPED", "EXIT_USAGE",
+    "FAULT_LIFT_FLOOR", "GAIN_GROUPS", "GAIN_NAMES", "PLANTS", "UsageError", "build_gains",
+    "build_parser", "check_folder", "check_writable", "flight_output", "main", "summary_table",
+]
+
+#: The module of each command; imported when the command runs (the parser needs none of
+#: them: ``tiltquad --help`` and usage errors load no numba, MuJoCo, Rerun or matplotlib).
+COMMANDS = ("fly", "compare", "allocate", "inspect", "demo")
+
+#: Names of the commands' modules offered here too, imported on first use:
+#: ``tiltquad.cli.simulate`` is the flight the commands run (`tiltquad.sim.simulate`; the
+#: commands look it up here when a flight starts).
+_LAZY = {
+    "simulate": "..sim", "FlightLog": "..sim", "log_rows": "..sim",
+    "flight_metrics": "..metrics", "make_controller": "..control",
+    "FlightSetup": ".fly", "make_plant": ".fly", "setup_flight": ".fly",
+    "default_setup": ".fly", "cmd_fly": ".fly", "cmd_compare": ".compare",
+    "cmd_allocate": ".allocate", "cmd_inspect": ".inspect", "cmd_demo": ".demo",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
+def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool) -> None:
+    p.add_argument("--plant", default="mujoco", choices=PLANTS)
+    if controller:
+        p.add_argument("--controller", default="aftnc", choices=CONTROLLERS)
+    p.add_argument("--duration", type=duration, default=20.0, metavar="S",
+                   help="simulated time, s (default 20)")
+    p.add_argument("--dt", type=seconds("--dt"), default=1e-3, metavar="S",
+                   help="control period, s; on the MuJoCo plant a multiple of the model's "
+                        "physics step (default 0.001)")
+    p.add_argument("--seed", type=seed, default=0, metavar="N",
+                   help="seeds the RBF centres and the sensor noise")
+    p.add_argument("--model", type=Path, metavar="F.xml",
+                   help="MJCF file of the vehicle (default: models/scene.xml for the MuJoCo "
+                        "plant, models/tiltquad.xml for the paper plant's numbers)")
+    p.add_argument("--gain", type=gain_item, action="append", metavar="GROUP.NAME=VALUE",
+                   help="override one gain of Table 1 (rot) or 2 (tra), e.g. rot.k1=0.6,0.6,0.6 "
+                        "or tra.beta=0.97 or rot.nodes=256; repeatable")
+    p.add_argument("--fail-rotor", type=syntax(parse_rotor_failure), action="append",
+                   metavar="I@T", default=[],
+                   help="rotor I (1..4) produces no thrust from T s on; repeatable")
+    p.add_argument("--lift-floor", type=lift_floor, metavar="K",
+                   help="MuJoCo plant: when a demand is out of reach, the allocator keeps at "
+                        "least K m g of lift along the world's up axis before the torque (0: "
+                        f"off; default {FAULT_LIFT_FLOOR:g} with --fail-rotor, else off)")
+    p.add_argument("--stuck-servo", type=syntax(parse_stuck_joint), action="append",
+                   metavar="NAME@T", default=[],
+                   help="hinge NAME (servo1..4, push1..4) holds its angle from T s on; "
+                        "repeatable")
+    p.add_argument("--sensor-noise", type=syntax(parse_sensor_noise),
+                   metavar="SA,SP[,SAD,SPD]",
+                   help="Gaussian noise on the state the controller sees: sigma of eta (rad), "
+                        "xi (m) and optionally eta_dot (rad/s), xi_dot (m/s) (default: SA, SP)")
+    p.add_argument("--gust", type=syntax(parse_gust), action="append", default=[],
+                   metavar="FX,FY,FZ@T0-T1",
+                   help="extra world-frame force (N) at the centre of mass from T0 to T1 s; "
+                        "repeatable")
+    p.add_argument("--log-window", type=seconds("--log-window"), metavar="S",
+                   help="keep only the last S seconds of the log (bounded memory for long "
+                        "flights; metrics windows outside it are empty)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the `tiltquad` command."""
+    parser = Parser(prog="tiltquad", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    fly = sub.add_parser("fly", help="fly one controller and print its metrics")
+    _add_flight_options(fly, controller=True)
+    fly.add_argument("--rrd", type=Path, metavar="F.rrd",
+                     help="write the flight log to this Rerun file")
+    fly.add_argument("--metrics", type=Path, metavar="F.json",
+                     help="write the metrics object to this JSON file")
+
+    cmp_ = sub.add_parser("compare", help="AFTNC against ANC on the same plant and seed")
+    _add_flight_options(cmp_, controller=False)
+    cmp_.add_argument("--out", type=Path, default=Path("out/compare"),
+                      help="folder for metrics.json and the figures (created)")
+
+    alloc = sub.add_parser("allocate", help="body wrench -> tilt angles and rotor speeds")
+    alloc.add_argument("--force", type=finite, nargs=3, metavar=("FX", "FY", "FZ"),
+                       help="body force about the centre of mass, N")
+    alloc.add_argument("--torque", type=finite, nargs=3, metavar=("TX", "TY", "TZ"),
+                       help="body torque, N m (default 0 0 0)")
+    alloc.add_argument("--json", action="store_true", help="print the answer as JSON")
+    alloc.add_argument("--check-trajectory", choices=("paper",),
+                       help="check the wrench the paper's 6-DOF reference needs, instant by "
+                            "instant")
+
+    insp = sub.add_parser("inspect", help="headless summary of a logged flight (.rrd)")
+    insp.add_argument("rrd", type=Path)
+
+    demo = sub.add_parser("demo", help="the main job (make demo)")
+    demo.add_argument("--out", type=Path, default=Path("out"))
+    demo.add_argument("--duration", type=duration, default=20.0)
+    return parser
+
+
+class _QuietPipe:
+    """Standard output that survives its reader going away (``tiltquad fly | head -1``): the
+    first BrokenPipeError sends the rest to /dev/null, so the run still writes its files and
+    exits with its own code instead of failing on a print."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.gone = False
+
+    def _drop(self) -> None:
+        self.gone = True
+        try:  # also the interpreter's own flush at exit
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError, AttributeError):  # a stream without a file (tests)
+            pass
+
+    def write(self, text: str) -> int:
+        if not self.gone:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._drop()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._drop()
+
+    def __getattr__(self, name: str) -> Any:  # isatty, fileno, encoding ...
+        return getattr(self._stream, name)
+
+
+def _numba_compiling() -> bool:
+    """Whether numba is compiling a kernel in this thread (it holds its compiler lock); False
+    when numba was never imported."""
+    lock = sys.modules.get("numba.core.compiler_lock")
+    return lock is not None and lock.global_compiler_lock.is_locked()
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    """Unwind (so temporary files are removed and nothing half-written replaces an output);
+    while numba compiles a kernel, exit at once instead: an exception unwinding through the
+    compiler can leave the process to crash later, and no output is being written then (the
+    kernels compile on the first control steps, outputs are written after the flight)."""
+    TERMINATE_REQUESTED[0] = True
+    if _numba_compiling():
+        print(TERMINATED_TEXT, file=sys.stderr, flush=True)
+        os._exit(143)
+    raise Terminated()
+
+
+#: Options whose values may start with '-' (a negative force or a negative, invalid sigma):
+#: argparse would read "--gust -3,0,0@1-2" as two options, so such values are joined first.
+_SIGNED_VALUES = ("--gust", "--sensor-noise", "--gain", "--fail-rotor", "--stuck-servo")
+
+
+def _join_signed_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a in _SIGNED_VALUES and nxt[:1] == "-" and nxt[1:2] in tuple("0123456789."):
+            out.append(f"{a}={nxt}")
+            i += 2
+        else:
+            out.append(a)
+            i += 1
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `tiltquad` console script; returns the exit code (module
+    docstring). Set TILTQUAD_TRACEBACK=1 to see the traceback of an unexpected error.
+
+    ``argv`` None (the command line, ``sys.argv``) means the process ends after this call:
+    the objects left are then frozen out of the garbage collector (`gc.freeze`), so that
+    exiting does not scan the libraries' object graphs again (a few tenths of a second)."""
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    frozen_before = gc.get_freeze_count()
+    TERMINATE_REQUESTED[0] = False
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
+    stdout = sys.stdout
+    sys.stdout = _QuietPipe(stdout)
+    try:
+        args = build_parser().parse_args(
+            _join_signed_values(list(sys.argv[1:] if argv is None else argv)))
+        module = importlib.import_module(f".{args.command}", __name__)
+        # The libraries just imported live as long as the run: keep the collector's full
+        # passes during the setup from scanning them (undone at the end).
+        gc.freeze()
+        return getattr(module, f"cmd_{args.command}")(args)
+    except UsageError as exc:
+        print(f"tiltquad: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("tiltquad: interrupted (files being written were left as they were)",
+              file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # the reader of stderr went away: nothing left to tell
+        return EXIT_BROKEN_PIPE
+    except Terminated:
+        print(TERMINATED_TEXT, file=sys.stderr)
+        return 143
+    except Exception as exc:  # noqa: BLE001 - one line instead of a traceback
+        if os.environ.get("TILTQUAD_TRACEBACK"):
+            raise
+        text = " ".join(str(exc).split()) or "(no message)"
+        print(f"tiltquad: error: the run failed: {type(exc).__name__}: {text} (files being "
+              "written were left as they were; TILTQUAD_TRACEBACK=1 shows the traceback)",
+              file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        sys.stdout.flush()
+        sys.stdout = stdout
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+        if argv is None:
+            gc.freeze()
+        elif not frozen_before:  # a caller that goes on: the collector sees everything again
+            gc.unfreeze()
+
