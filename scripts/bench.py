@@ -249,16 +249,18 @@ def bench_allocation() -> None:
               f"p99 {r['p99_us']:7.1f} us")
 
 
-def bench_cli(repeats: int = 3) -> None:
-    """Wall time of `tiltquad` commands, each in a fresh process (median of ``repeats``)."""
+def bench_cli(repeats: int = 3, command: list[str] | None = None) -> None:
+    """Wall time of `tiltquad` commands, each in a fresh process (median of ``repeats``);
+    ``command``: how to start the command (default: the console script beside this Python)."""
     import json
     import subprocess
     import sys
     import tempfile
     from pathlib import Path
 
-    script = Path(sys.executable).with_name("tiltquad")
-    command = [str(script)] if script.is_file() else [sys.executable, "-m", "tiltquad.cli"]
+    if command is None:
+        script = Path(sys.executable).with_name("tiltquad")
+        command = [str(script)] if script.is_file() else [sys.executable, "-m", "tiltquad.cli"]
 
     def run(argv: list[str]) -> float:
         start = time.perf_counter()

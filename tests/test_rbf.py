@@ -105,3 +105,26 @@ def test_scrambled_halton_points_are_stratified():
         assert sorted(cells) == list(range(count))
     with pytest.raises(TypeError, match="seed"):
         scrambled_halton(4, 2, seed=1.5)
+
+
+@pytest.mark.parametrize("m, d", [(2, 1), (125, 6), (512, 5), (512, 8), (700, 11), (40, 13)])
+def test_nearest_neighbour_distances_match_a_kd_tree(m, d):
+    from scipy.spatial import cKDTree  # the oracle; the package does not import scipy.spatial
+
+    from tiltquad.rbf import nearest_neighbour_distances, scrambled_halton
+
+    points = 2.0 * scrambled_halton(m, d, seed=m + d) - 1.0
+    got = nearest_neighbour_distances(points)
+    expected = cKDTree(points).query(points, k=2)[0][:, 1]
+    np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0)
+    # and the definition, pair by pair
+    pairs = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    np.fill_diagonal(pairs, np.inf)
+    np.testing.assert_allclose(got, pairs.min(axis=1), rtol=1e-14, atol=0)
+
+
+def test_nearest_neighbour_of_a_duplicate_point_is_zero():
+    from tiltquad.rbf import nearest_neighbour_distances
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 3.0]])
+    np.testing.assert_allclose(nearest_neighbour_distances(points), [0.0, 1.0, 0.0, 3.0])

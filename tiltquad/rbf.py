@@ -19,7 +19,6 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import _kernels
 
@@ -83,6 +82,39 @@ def scrambled_halton(n: int, d: int, seed: int | np.random.Generator | None = 0)
     perms = [_digit_permutations(base, rng) for base in _first_primes(d)]
     return np.array([_scrambled_radical_inverse(n, base, p)
                      for base, p in zip(_first_primes(d), perms)]).T.reshape(n, d)
+
+
+def nearest_neighbour_distances(points: np.ndarray) -> np.ndarray:
+    """The Euclidean distance from each of ``points`` (shape (m, d), m >= 2) to its nearest
+    other point, shape (m,); exact, by brute force (O(m^2 d) time, blocks of rows bound the
+    memory). The squared distances are summed in the order of scipy's cKDTree (four running
+    sums over the coordinates i, i + 4, ... then the remainder), so the widths are the ones
+    ``cKDTree(points).query(points, k=2)`` gives, without importing scipy.spatial."""
+    m, d = points.shape
+    out = np.empty(m)
+    rows = max(1, (1 << 21) // m)  # a block's arrays hold 2^21 doubles (16 MB) each
+    for start in range(0, m, rows):
+        block = points[start:start + rows]
+        n = block.shape[0]
+        sums = [np.zeros((n, m)) for _ in range(4)]
+        term = np.empty((n, m))
+        full = d - d % 4
+
+        def square(k: int, block: np.ndarray = block, term: np.ndarray = term) -> np.ndarray:
+            np.subtract(block[:, k, None], points[None, :, k], out=term)
+            return np.multiply(term, term, out=term)
+
+        for k in range(full):
+            sums[k % 4] += square(k)
+        sq = sums[0]
+        sq += sums[1]
+        sq += sums[2]
+        sq += sums[3]
+        for k in range(full, d):
+            sq += square(k)
+        sq[np.arange(n), np.arange(start, start + n)] = np.inf  # not the point itself
+        out[start:start + n] = np.sqrt(sq.min(axis=1))
+    return out
 
 
 class _Compiled:
@@ -179,8 +211,7 @@ class RBFNetwork(_Compiled):
         if width_scale <= 0:
             raise ValueError(f"width_scale must be positive, got {width_scale}")
         centres = 2.0 * scrambled_halton(m, lo.size, seed) - 1.0
-        dist, _ = cKDTree(centres).query(centres, k=2)
-        sigma = width_scale * float(np.mean(dist[:, 1]))
+        sigma = width_scale * float(np.mean(nearest_neighbour_distances(centres)))
         return cls(centres=centres, widths=np.full(m, sigma), lo=lo, hi=hi)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
