@@ -59,6 +59,8 @@ from .common import (
     flight_output,
     gain_item,
     lift_floor,
+    pause_collector,
+    resume_collector,
     seconds,
     seed,
     summary_table,
@@ -71,9 +73,11 @@ __all__ = [
     "build_parser", "check_folder", "check_writable", "flight_output", "main", "summary_table",
 ]
 
-#: The module of each command; imported when the command runs (the parser needs none of
-#: them: ``tiltquad --help`` and usage errors load no numba, MuJoCo, Rerun or matplotlib).
-COMMANDS = ("fly", "compare", "allocate", "inspect", "demo")
+#: The commands that set up and fly (the collector is paused while they set up). Each
+#: command's module (``tiltquad.cli.fly`` ...) is imported when the command runs; the parser
+#: needs none of them: ``tiltquad --help`` and usage errors load no numba, MuJoCo, Rerun or
+#: matplotlib.
+_FLYING = ("fly", "compare", "demo")
 
 #: Names of the commands' modules offered here too, imported on first use:
 #: ``tiltquad.cli.simulate`` is the flight the commands run (`tiltquad.sim.simulate`; the
@@ -266,10 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(
             _join_signed_values(list(sys.argv[1:] if argv is None else argv)))
+        if args.command in _FLYING:
+            pause_collector()  # until the flight starts (`tiltquad.cli.fly.fly`)
         module = importlib.import_module(f".{args.command}", __name__)
-        # The libraries just imported live as long as the run: keep the collector's full
-        # passes during the setup from scanning them (undone at the end).
-        gc.freeze()
         return getattr(module, f"cmd_{args.command}")(args)
     except UsageError as exc:
         print(f"tiltquad: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line
@@ -296,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout = stdout
         if in_main_thread:
             signal.signal(signal.SIGTERM, previous)
+        resume_collector()
         if argv is None:
             gc.freeze()
         elif not frozen_before:  # a caller that goes on: the collector sees everything again

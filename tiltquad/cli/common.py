@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import math
 import sys
 from pathlib import Path
@@ -64,6 +65,28 @@ TERMINATED_TEXT = "tiltquad: terminated (files being written were left as they w
 #: Set by SIGTERM. The flight's progress callback checks it too, as library code may swallow
 #: the exception the handler raises.
 TERMINATE_REQUESTED = [False]
+
+
+#: Whether `pause_collector` paused the garbage collector.
+_COLLECTOR_PAUSED = [False]
+
+
+def pause_collector() -> None:
+    """Pause Python's cyclic garbage collector while a flying command sets up (imports, the
+    model, the controller: long-lived objects, so its passes would only scan them); a no-op
+    if it is off already."""
+    if gc.isenabled():
+        gc.disable()
+        _COLLECTOR_PAUSED[0] = True
+
+
+def resume_collector() -> None:
+    """Resume the collector `pause_collector` paused (before a flight), with the objects made
+    so far frozen out of its passes (`gc.freeze`); a no-op if it was not paused."""
+    if _COLLECTOR_PAUSED[0]:
+        _COLLECTOR_PAUSED[0] = False
+        gc.freeze()
+        gc.enable()
 
 
 # --------------------------------------------------------------------------------------------

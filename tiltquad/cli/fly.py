@@ -29,6 +29,7 @@ from .common import (
     flight_output,
     notable,
     report_stop,
+    resume_collector,
     summary_table,
     write_rrd,
 )
@@ -162,6 +163,7 @@ def fly(setup: FlightSetup) -> FlightLog:
             bar.update(k - last[0])
             last[0] = k
 
+    resume_collector()  # the steps may make garbage: collect it again
     try:
         return simulate(setup.plant, setup.controller, setup.duration,
                         allocator=setup.allocator, seed=setup.seed,
