@@ -259,8 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     docstring). Set TILTQUAD_TRACEBACK=1 to see the traceback of an unexpected error.
 
     ``argv`` None (the command line, ``sys.argv``) means the process ends after this call:
-    the objects left are then frozen out of the garbage collector (`gc.freeze`), so that
-    exiting does not scan the libraries' object graphs again (a few tenths of a second)."""
+    the objects left are then frozen out of the garbage collector (`gc.freeze`), so that the
+    interpreter's exit does not scan the libraries' objects again."""
     in_main_thread = threading.current_thread() is threading.main_thread()
     frozen_before = gc.get_freeze_count()
     TERMINATE_REQUESTED[0] = False
