@@ -37,17 +37,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 
 from . import frames
 from .io import atomic_path
-from .sim import FlightLog
 
-if TYPE_CHECKING:  # tiltquad.model imports mujoco: only load it when a geometry is needed
+if TYPE_CHECKING:  # Rerun is imported by the functions that write (tiltquad.model: mujoco,
+    # tiltquad.sim: numba, only for their types)
     import mujoco
+    import rerun as rr
+    import rerun.blueprint as rrb
 
     from .model import RotorGeometry
+    from .sim import FlightLog
     from .video import EncodedVideo
 
 __all__ = [
@@ -149,6 +150,8 @@ def write_rrd(
             an event is not (t, level, text), the model is not a tiltquad model, or ``video``
             does not fit the log (the message names the field).
     """
+    import rerun as rr
+
     from .model import load_model
 
     _check_log(log)
@@ -341,6 +344,7 @@ class _ModelScene:
 def _name(model: mujoco.MjModel, kind: str, i: int) -> str:
     """The entity path part for MuJoCo object ``i`` of ``kind`` ("body", "geom"): its name,
     or for an unnamed one the geom type (or "body") and the id, e.g. ``capsule8``."""
+    import rerun as rr
     import mujoco
 
     obj = mujoco.mjtObj.mjOBJ_BODY if kind == "body" else mujoco.mjtObj.mjOBJ_GEOM
@@ -615,6 +619,8 @@ def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 
 def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
     """Send every entity of ``plan`` to ``rec``."""
+    import rerun as rr
+
     log: FlightLog = plan["log"]
     geometry: RotorGeometry = plan["geometry"]
     t_ns, step = plan["t_ns"], plan["step"]
@@ -718,6 +724,7 @@ def _rgba8(rgba: np.ndarray) -> tuple[int, int, int, int]:
 def _send_geoms(rec: rr.RecordingStream, scene: _ModelScene) -> None:
     """Each drawn geom as a static shape at ``{body}/{geom}``, placed by its pose in the body
     frame (``geom_pos``, ``geom_quat``); bodies welded to the world get their static pose."""
+    import rerun as rr
     import mujoco
 
     m = scene.model
@@ -757,6 +764,9 @@ def _send_geoms(rec: rr.RecordingStream, scene: _ModelScene) -> None:
 
 def _blueprint(plan: dict[str, Any]) -> rrb.Blueprint:
     """The default layout: scene and events on the left, tabs of time series on the right."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
     present = {s.path for s in plan["series"]}
 
     def views(paths: Sequence[str], names: Sequence[str]) -> list[rrb.TimeSeriesView]:
