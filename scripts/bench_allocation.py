@@ -36,7 +36,7 @@ from threadpoolctl import threadpool_limits
 
 from tiltquad.allocation import Allocator, paper_reference_wrenches
 from tiltquad.model import load_model, vehicle_params
-from tiltquad.references import Cosine, Combined
+from tiltquad.references import Combined, Cosine
 
 TARGET_FAST_US = 30.0  # median, docs/allocation.md
 TARGET_QP_US = 150.0

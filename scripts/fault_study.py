@@ -42,7 +42,7 @@ WINDOWS = ((12.0, 20.0), (10.0, 20.0))
 def reference(name: str):
     """'paper': Sect. 4's 6-DOF reference; 'track': the gentle hover-and-track reference of
     scripts/long_run.py; 'hover': hold the origin, level."""
-    from tiltquad.references import PAPER_REFERENCE, Constant, Combined
+    from tiltquad.references import PAPER_REFERENCE, Combined, Constant
 
     if name == "paper":
         return PAPER_REFERENCE

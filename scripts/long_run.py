@@ -38,7 +38,7 @@ HOVER_AND_TRACK = {
 
 def hover_and_track():
     """The hover-and-track reference of the module docstring (`tiltquad.trajectories`)."""
-    from tiltquad.references import Cosine, Combined
+    from tiltquad.references import Combined, Cosine
 
     return Combined(Cosine(**HOVER_AND_TRACK["attitude"]), Cosine(**HOVER_AND_TRACK["position"]))
 

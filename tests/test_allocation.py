@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import clarabel
 import mujoco
@@ -33,8 +34,8 @@ from tiltquad.allocation import (
 )
 from tiltquad.model import rotor_geometry, thrust_vectors_from_angles, vehicle_params
 from tiltquad.plants import PaperPlant
-from tiltquad.state import Wrench
 from tiltquad.references import PAPER_REFERENCE
+from tiltquad.state import Wrench
 from tiltquad.uncertainty import Uncertainty
 
 FORWARD_RTOL = 1e-6  # forward consistency, relative
@@ -44,6 +45,7 @@ FALSE_INFEASIBLE_MAX = 0.05  # attainable demands called infeasible, fraction
 # round-off (~1e-13 N) and DAQP's primal tolerance (1e-10), so outside the band the verdict,
 # the stage and the QP step are the same on any CPU and with any BLAS or DAQP version.
 ORACLE_BAND = 1e-4
+DATA_DIR = Path(__file__).with_name("data")
 ANGLE_ATOL = 1e-12  # rad: commands within their ranges up to this
 # Two computations of one answer (other solver history, other code path to the same QP) agree
 # to this: thrust vectors (N) and wrench (N, N m) to 1e-9 of T_max = 20 N (DAQP solves to
@@ -781,15 +783,18 @@ SETTLE_STEPS = 5  # steps after a change of QP step (lexicographic level) or sta
 
 
 class _Recorder:
-    """Wraps an allocator in a flight: records every demand and answer."""
+    """Wraps an allocator in a flight: records every demand and answer. It offers the flight
+    no compiled layer 1 (`tiltquad.allocation.Allocator.fast_path`), so every demand comes
+    here (the allocator's own layer 1 gives the same answers)."""
 
     def __init__(self, allocator: Allocator) -> None:
         self.allocator = allocator
+        self.lift_floor = allocator.lift_floor
         self.wrenches: list[np.ndarray] = []
         self.answers: list[Allocation] = []
 
-    def allocate(self, wrench, previous=None, failed=None) -> Allocation:
-        answer = self.allocator.allocate(wrench, previous, failed)
+    def allocate(self, wrench, previous=None, failed=None, *, up=None) -> Allocation:
+        answer = self.allocator.allocate(wrench, previous, failed, up=up)
         self.wrenches.append(np.array(wrench, dtype=float))
         self.answers.append(answer)
         return answer
@@ -800,7 +805,9 @@ def _fly(allocator: Allocator, duration: float) -> tuple[object, _Recorder]:
     from tiltquad.plants import MujocoPlant
     from tiltquad.sim import simulate
 
-    plant = MujocoPlant()
+    # The ideal variant (ideal servos: the angles follow the commands at once), whose flights
+    # without the continuity term chatter the most; the allocator's numbers are the same.
+    plant = MujocoPlant(variant="ideal")
     recorder = _Recorder(allocator)
     log = simulate(plant, make_controller("aftnc", plant.params), duration, allocator=recorder,
                    plant_name="mujoco")
@@ -874,14 +881,16 @@ def _variation(answers: list[Allocation]) -> float:
 
 @pytest.fixture(scope="module")
 def saturated_flight(model: mujoco.MjModel) -> np.ndarray:
-    """The demands of the first 2.5 s of the paper's closed-loop MuJoCo flight, flown with the
-    allocator without its continuity term (the old behaviour, whose chattering angles make
-    the attitude loop oscillate): 2.5 s of mostly saturated, fast-varying demands."""
-    log, recorder = _fly(Allocator(model, continuity=0.0), 2.5)
-    assert log.status == "completed"
-    wrenches = np.array(recorder.wrenches)
-    saturated = np.mean([not a.feasible for a in recorder.answers])
-    assert saturated > 0.4, saturated
+    """The demands (2501, 6) of the first 2.5 s of the paper's closed-loop MuJoCo flight of
+    AFTNC, flown with the allocator without its continuity term (whose chattering angles make
+    the attitude loop oscillate): mostly saturated, fast-varying demands, recorded in
+    tests/data/saturated_demands.npz (an input sequence: the allocator is replayed on it open
+    loop, so a closed-loop flight's chaos cannot change the test). The array is read-only,
+    shared by the tests as data, not solver state."""
+    wrenches = np.load(DATA_DIR / "saturated_demands.npz")["wrenches"]
+    wrenches.setflags(write=False)
+    answers = _chain(Allocator(model, continuity=0.0), wrenches[:500])
+    assert np.mean([not a.feasible for a in answers]) > 0.4  # still saturated demands
     return wrenches
 
 

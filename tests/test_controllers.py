@@ -12,8 +12,8 @@ from tiltquad.control import (
     make_controller,
 )
 from tiltquad.plants import PaperPlant
+from tiltquad.references import PAPER_REFERENCE, Combined, Constant
 from tiltquad.state import State, VehicleParams
-from tiltquad.references import PAPER_REFERENCE, Constant, Combined
 from tiltquad.uncertainty import Uncertainty
 
 PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))

@@ -9,8 +9,8 @@ import pytest
 from tiltquad.control import make_controller
 from tiltquad.estimation import DenseScheme, FirstOrderFilter, LowRankScheme
 from tiltquad.plants import PaperPlant
-from tiltquad.state import VehicleParams
 from tiltquad.references import PAPER_REFERENCE
+from tiltquad.state import VehicleParams
 
 PARAMS = VehicleParams(2.878, np.array([0.04463, 0.04463, 0.08844]), np.array([0, 0, -9.81]))
 

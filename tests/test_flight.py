@@ -20,22 +20,11 @@ from tiltquad.sim import simulate
 RERUN = Path(sys.executable).with_name("rerun")
 
 
-class _Recording(Allocator):
-    """An allocator that keeps every answer (to check the commands sent to the plant)."""
-
-    def allocate(self, wrench, previous=None, failed=None):
-        answer = super().allocate(wrench, previous, failed)
-        self.answers.append(answer)
-        return answer
-
-
 def _fly(name="aftnc", duration=0.6, seed=0):
     plant = MujocoPlant()
-    allocator = _Recording(plant.model)
-    allocator.answers = []
     log = simulate(plant, make_controller(name, plant.params, seed=seed), duration,
-                   allocator=allocator, seed=seed, plant_name="mujoco")
-    log.extra["answers"] = allocator.answers
+                   allocator=Allocator(plant.model), seed=seed, plant_name="mujoco")
+    log.extra["geometry"] = plant.geometry
     return log
 
 
@@ -57,14 +46,16 @@ def test_the_paper_start_saturates_and_is_logged():
     assert not log.alloc_feasible[0] and log.alloc_margin[0] < 0
     assert log.events[0][1] == "WARN" and "saturated" in log.events[0][2]
     assert log.events[-1][2] == "exit: completed"
-    # Every command stayed finite and inside the limits while saturated.
-    answers = log.extra["answers"]
-    assert len(answers) == log.t.size
-    for a in answers:
-        assert np.all(np.abs(a.servo) <= np.pi / 2) and np.all(np.abs(a.push) <= np.pi / 2)
-        assert np.all(a.thrust >= 0) and np.all(a.thrust <= 20.0 + 1e-9)
-        assert np.all(np.isfinite(a.rotor_speed))
-    np.testing.assert_array_equal(log.rotor_speed, [a.rotor_speed for a in answers])
+    # Every command stayed finite and inside the limits while saturated (the commands the
+    # plant got: the tilt angles within the hinge ranges, the rotor speeds within the thrust
+    # limit).
+    geometry = log.extra["geometry"]
+    for name in ("servo_command", "push_command", "rotor_speed"):
+        assert np.isfinite(getattr(log, name)).all(), name
+    assert np.abs(log.servo_command).max() <= np.pi / 2
+    assert np.abs(log.push_command).max() <= np.pi / 2
+    thrust = geometry.kf * log.rotor_speed**2
+    assert thrust.min() >= 0 and thrust.max() <= geometry.thrust_max.max() * (1 + 1e-12)
     # The measured gimbal angles can pass a stop by the stop's compliance only (4 ms).
     assert np.abs(log.servo).max() <= np.pi / 2 + 0.15
 

@@ -15,8 +15,7 @@ import tiltquad.plants.mujoco as mujoco_plant_module
 from tiltquad.allocation import Allocator, check_trajectory
 from tiltquad.control import make_controller
 from tiltquad.model import MODEL_DIR, load_model, rotor_geometry, vehicle_params
-from tiltquad.plants import MujocoPlant
-from tiltquad.plants import PaperPlant
+from tiltquad.plants import MujocoPlant, PaperPlant
 
 PARAMS = vehicle_params(load_model())  # from the compiled model, the one source of truth
 

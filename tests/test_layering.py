@@ -24,8 +24,7 @@ def test_the_same_controller_object_flies_both_plants():
     import numpy as np
 
     from tiltquad.control import make_controller
-    from tiltquad.plants import MujocoPlant
-    from tiltquad.plants import PaperPlant
+    from tiltquad.plants import MujocoPlant, PaperPlant
     from tiltquad.sim import simulate
     from tiltquad.uncertainty import Uncertainty
 

@@ -17,8 +17,8 @@ from tiltquad.references import (
     Constant,
     Cosine,
     Figure8,
-    RefSample,
     ReferenceSample,
+    RefSample,
     YawSpin,
 )
 from tiltquad.sim import simulate
@@ -118,10 +118,10 @@ def test_the_optional_parts_of_the_protocol_are_used():
     assert log.signals["accel"].shape == (log.t.size, 3)
     np.testing.assert_allclose(log.signals["accel"], log.force / PARAMS.mass, rtol=1e-12)
     np.testing.assert_array_equal(log.signals["gain"], 6.0)
-    saturated = int((~log.alloc_feasible[:-1]).sum())
+    saturated = int((~log.alloc_feasible).sum())
     assert saturated > 0 and len(ctrl.applied_calls) == saturated
     # What it is told is what the allocator's answer produces (the logged residual).
-    k = np.flatnonzero(~log.alloc_feasible[:-1])
+    k = np.flatnonzero(~log.alloc_feasible)
     demand = np.hstack([log.force, log.torque])[k]
     np.testing.assert_allclose(np.array(ctrl.applied_calls), demand + log.alloc_residual[k],
                                atol=1e-9)

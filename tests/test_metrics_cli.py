@@ -25,12 +25,13 @@ def _synthetic_log(duration=20.0, dt=1e-3):
     # eta - eta_d = [A, 0, 2A] in each window with A = 1, 0.1, 0.01 -> RMS exactly A.
     amp = np.where(t <= 2, 1.0, np.where(t <= 5, 0.1, 0.01))
     err = np.stack([amp, 0 * amp, 2 * amp], axis=1)
+    signals = dict(
+        alpha1=z, alpha1_dot=z, alpha2_dot=z, f13_hat=z + 0.5, f13_true=z.copy(),
+        f2_hat=z.copy(), f2_true=z + np.array([1.0, 2.0, 3.0]), w_c_norm=np.linspace(0, 1, n),
+        w_b_norm=np.full(n, 2.0), l1_norm=np.where(t >= 15, 3.0, 100.0), l2_norm=np.ones(n))
     return FlightLog(
         controller="aftnc", plant="paper", seed=0, dt=dt, t=t, eta=err.copy(), eta_d=z.copy(),
-        eta_dot=z, xi=-err, xi_d=z.copy(), xi_dot=z, alpha1=z, alpha1_dot=z, alpha2_dot=z,
-        force=z, torque=z, f13_hat=z + 0.5, f13_true=z.copy(), f2_hat=z.copy(),
-        f2_true=z + np.array([1.0, 2.0, 3.0]), w_c_norm=np.linspace(0, 1, n),
-        w_b_norm=np.full(n, 2.0), l1_norm=np.where(t >= 15, 3.0, 100.0), l2_norm=np.ones(n),
+        eta_dot=z, xi=-err, xi_d=z.copy(), xi_dot=z, force=z, torque=z, signals=signals,
         exc_t=np.arange(ne) * dt * EXCITATION_EVERY, p1_lambda_min=np.zeros(ne),
         p1_rank=np.full(ne, 5), p2_lambda_min=np.zeros(ne), p2_rank=np.full(ne, 3), wall_s=2.0,
     )

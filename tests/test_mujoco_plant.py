@@ -23,9 +23,11 @@ from tiltquad.plants import (
     ActuatorCommand,
     MujocoPlant,
     NonFiniteCommandError,
+    PaperPlant,
     PhysicsError,
+    damping_force,
+    damping_torque,
 )
-from tiltquad.plants import PaperPlant, damping_force, damping_torque
 from tiltquad.state import State, Wrench
 from tiltquad.uncertainty import Sinusoids, Uncertainty
 

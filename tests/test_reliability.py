@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltquad import _record, cli
-from tiltquad import sim as sim_module
+from tiltquad import cli
 from tiltquad.allocation import Allocator
 from tiltquad.control import make_controller
 from tiltquad.control.gains import RotationalGains
@@ -36,11 +35,13 @@ from tiltquad.faults import (
     parse_stuck_joint,
 )
 from tiltquad.model import load_model, vehicle_params
-from tiltquad.plants import MujocoPlant, NonFiniteCommandError
-from tiltquad.plants import PaperPlant
+from tiltquad.plants import MujocoPlant, NonFiniteCommandError, PaperPlant
+from tiltquad.references import Combined, Constant
 from tiltquad.rerun_log import read_series
 from tiltquad.sim import RUNAWAY_ERROR, simulate
-from tiltquad.references import Constant, Combined
+from tiltquad.sim import flight as flight_module
+from tiltquad.sim import log as log_module
+from tiltquad.sim import loop as loop_module
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -264,14 +265,17 @@ def test_diverged_flight_writes_to_a_new_path(tmp_path, capsys):
 
 def test_unexpected_error_mid_flight_exit_3_nothing_replaced(tmp_path, capsys, monkeypatch):
     rrd, metrics, rrd_before, metrics_before = _existing_outputs(tmp_path)
-    step = PaperPlant.step
+    simulate = cli.simulate
 
-    def failing(self, command):
-        if self.t >= 0.05:
-            raise OSError("sensor bus lost")
-        return step(self, command)
+    def flying(*args, **kwargs):  # a hook that fails mid-flight, as a broken sensor would
+        def hook(plant, k):
+            if k * plant.dt >= 0.05:
+                raise OSError("sensor bus lost")
 
-    monkeypatch.setattr(PaperPlant, "step", failing)
+        kwargs.update(hook=hook, hook_every=10)
+        return simulate(*args, **kwargs)
+
+    monkeypatch.setattr(cli, "simulate", flying)
     code, _, err = run_cli(["fly", "--plant", "paper", "--duration", "0.2", "--rrd", str(rrd),
                             "--metrics", str(metrics)], capsys)
     assert code == 3
@@ -308,22 +312,17 @@ def test_sigterm_exit_143_leaves_outputs(tmp_path):
 # Divergence: status, time, cause; the rows flown are kept; NaN never unreported
 
 
-class _NanAfter(PaperPlant):
-    """A paper plant whose state turns NaN at t = 0.1 s (a stand-in for a numerical
-    blow-up)."""
-
-    def step(self, command):
-        state = super().step(command)
-        if self.t >= 0.1 - 1e-12:
-            self.x[:] = np.nan
-            return self.state
-        return state
+def _nan_after(plant, k):
+    """A hook that turns the paper plant's state NaN from t = 0.1 s on (a stand-in for a
+    numerical blow-up)."""
+    if k * plant.dt >= 0.1 - 1e-12:
+        plant.x[:] = np.nan
 
 
 def test_nan_state_stops_the_run_and_the_log_keeps_the_rows_flown(params, tmp_path):
     from tiltquad.rerun_log import write_rrd
 
-    log = simulate(_NanAfter(params), make_controller("anc", params), 1.0)
+    log = simulate(PaperPlant(params), make_controller("anc", params), 1.0, hook=_nan_after)
     assert log.status == "diverged"
     assert log.message == "non-finite state or command at t = 0.100 s"
     assert log.t.size == 101 and log.duration_s == pytest.approx(0.1)
@@ -356,10 +355,10 @@ def test_a_blow_up_past_the_singularity_is_a_runaway_not_a_singularity(params):
                    0.5)
     assert log.status == "diverged", log.message
     assert log.message.startswith("tracking error") and abs(log.eta[-1, 1]) > math.pi / 2
-    status, message = sim_module._stop(_record.SINGULAR, 1.6, 0.25)
+    status, message = flight_module._stop(loop_module.SINGULAR, 1.6, 0.25)
     assert status == "singularity"
     assert message == "pitch +1.600 rad past the Euler singularity at +-pi/2, t = 0.250 s"
-    assert "within 0.05 rad of" in sim_module._stop(_record.SINGULAR, -1.53, 0.25)[1]
+    assert "within 0.05 rad of" in flight_module._stop(loop_module.SINGULAR, -1.53, 0.25)[1]
 
 
 def test_simulate_checks_duration_seed_and_memory(params, monkeypatch):
@@ -370,13 +369,13 @@ def test_simulate_checks_duration_seed_and_memory(params, monkeypatch):
         with pytest.raises(ValueError, match=f"seed must be a non-negative integer, got "
                                              f"{re.escape(repr(seed))}"):
             simulate(plant, ctrl, 0.01, seed=seed)
-    monkeypatch.setattr(sim_module, "_physical_memory", lambda: 10**9)  # 1 GB
-    rows = 10**9 // sim_module.PEAK_BYTES_PER_ROW  # the most that fit
-    assert sim_module.log_rows((rows - 1) * 1e-3, 1e-3) == (rows - 1, rows)
+    monkeypatch.setattr(log_module, "_physical_memory", lambda: 10**9)  # 1 GB
+    rows = 10**9 // log_module.PEAK_BYTES_PER_ROW  # the most that fit
+    assert log_module.log_rows((rows - 1) * 1e-3, 1e-3) == (rows - 1, rows)
     with pytest.raises(ValueError, match=r"needs about 1 GB, more than this machine's 1 GB: "
                                          r"keep only the last seconds of it with log_window"):
-        sim_module.log_rows(rows * 1e-3, 1e-3)
-    assert sim_module.log_rows(rows * 1e-3, 1e-3, log_window=10.0) == (rows, 10000)
+        log_module.log_rows(rows * 1e-3, 1e-3)
+    assert log_module.log_rows(rows * 1e-3, 1e-3, log_window=10.0) == (rows, 10000)
 
 
 def test_simulate_names_the_plant_it_flies(params):
@@ -418,27 +417,26 @@ def test_no_nan_reaches_data_ctrl():
         np.testing.assert_array_equal(plant.data.ctrl, ctrl_before)
 
 
-def test_non_finite_allocation_is_reported_not_flown(monkeypatch):
+def test_non_finite_allocation_is_reported_not_flown():
+    class Broken(Allocator):
+        """Every demand to the QPs (no compiled layer 1); NaN servo angles from t = 0.05 s."""
+
+        def fast_path(self, failed=None):
+            return None
+
+        def allocate(self, wrench, previous=None, failed=None, *, up=None):
+            answer = super().allocate(wrench, previous, failed, up=up)
+            if plant.t >= 0.05:
+                return dataclasses.replace(answer, servo=np.full(4, np.nan))
+            return answer
+
     plant = MujocoPlant()
-    allocator = Allocator(plant.model)
-    allocate = allocator.allocate
-
-    def bad(wrench, previous=None, failed=None):
-        answer = allocate(wrench, previous, failed)
-        if plant.t >= 0.05:
-            return dataclasses.replace(answer, servo=np.full(4, np.nan))
-        return answer
-
-    monkeypatch.setattr(allocator, "allocate", bad)
-    writes = []
-    set_actuators = plant._set_actuators
-    monkeypatch.setattr(plant, "_set_actuators",
-                        lambda c: (writes.append(np.array(c.servo)), set_actuators(c)))
-    log = simulate(plant, make_controller("anc", plant.params), 0.2, allocator=allocator,
-                   plant_name="mujoco")
+    log = simulate(plant, make_controller("anc", plant.params), 0.2,
+                   allocator=Broken(plant.model), plant_name="mujoco")
     assert log.status == "diverged" and log.duration_s == pytest.approx(0.05)
-    assert "ActuatorCommand.servo must be finite" in log.message
-    assert all(np.isfinite(w).all() for w in writes) and np.isfinite(plant.data.ctrl).all()
+    assert "non-finite command was refused at t = 0.050 s" in log.message
+    assert np.isfinite(plant.data.ctrl).all()
+    assert np.isfinite(log.servo_command[:-1]).all()  # nothing non-finite was commanded
 
 
 # --------------------------------------------------------------------------------------------
@@ -446,9 +444,17 @@ def test_non_finite_allocation_is_reported_not_flown(monkeypatch):
 
 
 class _Recording(Allocator):
-    def allocate(self, wrench, previous=None, failed=None):
-        self.calls.append((self.t(), failed))
-        return super().allocate(wrench, previous, failed)
+    """Records the rotor sets the flight gives it: for its compiled layer 1 (`fast_path`)
+    and for the demands that go to the QPs (`allocate`)."""
+
+    def fast_path(self, failed=None):
+        if hasattr(self, "calls"):
+            self.calls.append((self.t(), "fast_path", failed))
+        return super().fast_path(failed)
+
+    def allocate(self, wrench, previous=None, failed=None, *, up=None):
+        self.calls.append((self.t(), "allocate", failed))
+        return super().allocate(wrench, previous, failed, up=up)
 
 
 def _mujoco_flight(faults, duration=0.4, controller="anc", seed=0):
@@ -466,10 +472,11 @@ def test_rotor_failure_no_thrust_and_the_allocator_is_told():
     after = log.t >= 0.1 - 1e-9
     assert np.all(log.thrust[after, 1] == 0.0) and np.all(log.thrust[~after, 1] > 0)
     assert np.all(log.rotor_speed[after, 1] == 0.0)
-    told = [failed for t, failed in allocator.calls]
-    assert all(f is None for t, f in allocator.calls if t < 0.1 - 1e-9)
-    assert all(f == frozenset({1}) for t, f in allocator.calls if t >= 0.1 - 1e-9)
-    assert len(told) == log.t.size
+    before = [f for t, _, f in allocator.calls if t < 0.1 - 1e-9]
+    after_ = [(how, f) for t, how, f in allocator.calls if t >= 0.1 - 1e-9]
+    assert all(f is None for f in before)  # the allocator's default set
+    assert after_[0] == ("fast_path", frozenset({1}))  # layer 1 switched at the failure
+    assert all(f == frozenset({1}) for _, f in after_)
     assert (pytest.approx(0.1), "WARN", "fault: rotor 2 failed (no thrust); the allocator "
             "re-allocates over rotors 1, 3, 4") in log.events
     assert plant.failed_rotors == (1,) and plant.thrust_command[1] == 0.0
@@ -625,7 +632,8 @@ def test_log_window_keeps_the_last_rows_and_whole_flight_stats(params, name):
 
 
 def test_log_window_of_a_diverged_flight(params):
-    log = simulate(_NanAfter(params), make_controller("anc", params), 1.0, log_window=0.03)
+    log = simulate(PaperPlant(params), make_controller("anc", params), 1.0, log_window=0.03,
+                   hook=_nan_after)
     assert log.status == "diverged" and log.t.size == 30
     assert log.t[-1] == pytest.approx(0.1) and np.all(np.diff(log.t) > 0)
     assert np.isnan(log.eta[-1]).all() and np.isfinite(log.eta[:-1]).all()
@@ -647,11 +655,11 @@ def test_log_window_metrics_hold_only_windows_the_log_holds(params):
     the last-5-s keys need the last 5 s (or the whole of a shorter flight)."""
     from tiltquad.metrics import flight_metrics
 
-    full = flight_metrics(simulate(PaperPlant(params), make_controller("aftnc", params), 2.5))
-    ring = flight_metrics(simulate(PaperPlant(params), make_controller("aftnc", params), 2.5,
-                                   log_window=1.0))
+    full = flight_metrics(simulate(PaperPlant(params), make_controller("aftnc", params), 5.0))
+    ring = flight_metrics(simulate(PaperPlant(params), make_controller("aftnc", params), 5.0,
+                                   log_window=3.5))
     assert full["rms_eta_0_2"] is not None and full["rms_eta_2_5"] is not None
-    assert ring["rms_eta_0_2"] is None and ring["rms_xi_0_2"] is None  # holds 1.501 .. 2.5 s
+    assert ring["rms_eta_0_2"] is None and ring["rms_xi_0_2"] is None  # holds 1.501 .. 5 s
     assert ring["rms_eta_2_5"] == pytest.approx(full["rms_eta_2_5"], rel=1e-12)
     for key in ("f13_err_rms_last5", "f2_err_rms_last5", "l1_norm_mean_last5"):
         assert full[key] is not None and ring[key] is None, key

@@ -636,6 +636,7 @@ def stretch(log: FlightLog, n: int, dt: float) -> FlightLog:
     for name, value in vars(log).items():
         if isinstance(value, np.ndarray) and value.shape[:1] == log.t.shape and name != "t":
             setattr(out, name, value[rows])
+    out.signals = {name: value[rows] for name, value in log.signals.items()}
     return out
 
 

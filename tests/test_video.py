@@ -327,6 +327,23 @@ def compose(body_pos, body_rot, model, g):
     return body_pos + body_rot @ model.geom_pos[g], body_rot @ local
 
 
+def spin_bodies(m) -> set[int]:
+    """The bodies that turn with a propeller's spin hinge (and their children)."""
+    hinge = int(mujoco.mjtJoint.mjJNT_HINGE)
+    out: set[int] = set()
+    for b in range(m.nbody):
+        c = b
+        while c > 0:
+            names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or ""
+                     for j in range(m.body_jntadr[c], m.body_jntadr[c] + m.body_jntnum[c])
+                     if m.jnt_type[j] == hinge]
+            if any(n.startswith("spin") for n in names):
+                out.add(b)
+                break
+            c = m.body_parentid[c]
+    return out
+
+
 def test_logged_poses_are_mujocos(posed_flight):
     plant, log, seen, path = posed_flight
     m = plant.render_model
@@ -334,13 +351,18 @@ def test_logged_poses_are_mujocos(posed_flight):
     assert steps.size >= 8 and log.servo is not None and np.abs(log.servo).max() > 0.05
     geoms = drawn_geoms(m)
     # The poses the scene computes (float64, before Rerun stores them) are MuJoCo's, to 1e-9.
+    # A propeller's angle about its spin axis is not drawn (at 1000 rad/s it turns 20 rad
+    # between two scene samples): its geoms are compared by position and spin axis.
+    spinning = spin_bodies(m)
+    cols = lambda g: slice(2, 3) if m.geom_bodyid[g] in spinning else slice(0, 3)  # noqa: E731
     pos, quat = rl.body_poses(m, log, steps)
     for i, k in enumerate(steps):
         for g in geoms:
             b = m.geom_bodyid[g]
             p, r = compose(pos[i, b], frames.quat_to_rot(quat[i, b]), m, g)
             np.testing.assert_allclose(p, seen[k][0][g], rtol=0, atol=1e-9)
-            np.testing.assert_allclose(r, seen[k][1][g], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(r[:, cols(g)], seen[k][1][g][:, cols(g)], rtol=0,
+                                       atol=1e-9)
     # Read back: every drawn geom sits on its body's logged transform. Rerun stores transforms
     # as float32, so they match to float32 resolution (6e-8 relative) on metre-scale values.
     chunks = RrdReader(path).stream().filter(content=f"{rl.BODIES}/**").to_chunks()
@@ -369,7 +391,8 @@ def test_logged_poses_are_mujocos(posed_flight):
             rot = frames.quat_to_rot(q[row][[3, 0, 1, 2]] / np.linalg.norm(q[row]))
             np.testing.assert_allclose(t[row] + rot @ local_t, seen[step][0][g], rtol=0,
                                        atol=tol)
-            np.testing.assert_allclose(rot @ local, seen[step][1][g], rtol=0, atol=tol)
+            np.testing.assert_allclose((rot @ local)[:, cols(g)], seen[step][1][g][:, cols(g)],
+                                       rtol=0, atol=tol)
     # Only the drawn geoms are there: no collision geoms, no floor.
     drawn = {e for e in static if e.count("/") == 4}
     assert len(drawn) == len(geoms)

@@ -22,7 +22,9 @@ its 5-10 s) or the log does not hold a (a ``log_window`` log keeps only the last
 "last5" keys are the window [max(end - 5, 0), end] s under the same rule: they need the log
 to hold the last 5 s of the flight (or all of a shorter flight).
 saturated_fraction and allocation_margin_min cover every step flown (`FlightLog.stats`), also
-with a ``log_window``. ANC has no P or L: those keys are None for it.
+with a ``log_window``. ANC has no P or L: those keys are None for it; a controller of your own
+that does not log the built-ins' signals (`FlightLog.signals`) has None for the estimate,
+weight and leakage keys.
 """
 
 from __future__ import annotations
@@ -87,12 +89,23 @@ def flight_metrics(log: FlightLog) -> dict[str, Any]:
         m[f"rms_xi_{key}"] = rms(xi_err, mask) if held else None
     held5 = covers(t, max(end - 5.0, 0.0), end)
     last5 = (t >= end - 5.0 - 1e-9) & held5
-    m["f13_err_rms_last5"] = rms(log.f13_hat - log.f13_true, last5)
-    m["f2_err_rms_last5"] = rms(log.f2_hat - log.f2_true, last5)
-    m["w_c_norm_end"] = float(log.w_c_norm[-1])
-    m["w_b_norm_end"] = float(log.w_b_norm[-1])
-    m["l1_norm_mean_last5"] = float(np.mean(log.l1_norm[last5])) if held5 else None
-    m["l2_norm_mean_last5"] = float(np.mean(log.l2_norm[last5])) if held5 else None
+    def error(hat: np.ndarray | None, true: np.ndarray | None) -> list[float] | None:
+        return None if hat is None or true is None else rms(hat - true, last5)
+
+    def end_of(x: np.ndarray | None) -> float | None:
+        return None if x is None or not x.size else float(x[-1])
+
+    def mean_last5(x: np.ndarray | None) -> float | None:
+        return float(np.mean(x[last5])) if held5 and x is not None else None
+
+    # The estimates, norms and P of the built-in controllers (None for a controller that
+    # does not log them, docs/flight-loop.md).
+    m["f13_err_rms_last5"] = error(log.f13_hat, log.f13_true)
+    m["f2_err_rms_last5"] = error(log.f2_hat, log.f2_true)
+    m["w_c_norm_end"] = end_of(log.w_c_norm)
+    m["w_b_norm_end"] = end_of(log.w_b_norm)
+    m["l1_norm_mean_last5"] = mean_last5(log.l1_norm)
+    m["l2_norm_mean_last5"] = mean_last5(log.l2_norm)
     for p in ("p1", "p2"):
         lam, rank = getattr(log, f"{p}_lambda_min"), getattr(log, f"{p}_rank")
         m[f"{p}_lambda_min_end"] = float(lam[-1]) if lam.size else None

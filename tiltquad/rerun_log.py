@@ -38,7 +38,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import frames
 from .io import atomic_path
 
 if TYPE_CHECKING:  # Rerun is imported by the functions that write (tiltquad.model: mujoco,
@@ -344,8 +343,8 @@ class _ModelScene:
 def _name(model: mujoco.MjModel, kind: str, i: int) -> str:
     """The entity path part for MuJoCo object ``i`` of ``kind`` ("body", "geom"): its name,
     or for an unnamed one the geom type (or "body") and the id, e.g. ``capsule8``."""
-    import rerun as rr
     import mujoco
+    import rerun as rr
 
     obj = mujoco.mjtObj.mjOBJ_BODY if kind == "body" else mujoco.mjtObj.mjOBJ_GEOM
     name = mujoco.mj_id2name(model, obj, i)
@@ -359,13 +358,15 @@ def _name(model: mujoco.MjModel, kind: str, i: int) -> str:
 def _log_quat(log: FlightLog, rows: np.ndarray) -> np.ndarray:
     """Core body orientation (w, x, y, z) at ``rows``: MuJoCo's ``quat``, or on the paper
     plant ``frames.euler_to_quat(eta)``; NaN where it is not finite."""
+    from . import frames  # (numba: only to write)
+
     if log.quat is not None:
         return np.asarray(log.quat, dtype=np.float64)[rows]
     eta = np.asarray(log.eta, dtype=np.float64)[rows]
     finite = np.all(np.isfinite(eta), axis=1)
     quat = np.full((rows.size, 4), np.nan)
     if finite.any():
-        quat[finite] = [frames.euler_to_quat(e) for e in eta[finite]]
+        quat[finite] = frames.euler_to_quat(eta[finite])
     return quat
 
 
@@ -557,38 +558,6 @@ def _decimate_path(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (w, x, y, z), broadcasting over leading axes."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
-
-
-def _rot_to_quat(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z), w >= 0 (Shepperd's method)."""
-    m = np.asarray(rot, dtype=np.float64)
-    trace = np.trace(m)
-    if trace > 0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q) / np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
-
-
 def rotor_quaternions(geometry: RotorGeometry, servo: np.ndarray, push: np.ndarray) -> np.ndarray:
     """Orientation of each rotor frame in the core body frame: R_i Rx(alpha) Ry(beta).
 
@@ -603,13 +572,18 @@ def rotor_quaternions(geometry: RotorGeometry, servo: np.ndarray, push: np.ndarr
     Returns:
         Unit quaternions (w, x, y, z), shape (M, n, 4).
     """
+    from . import frames
+
     servo = np.asarray(servo, dtype=np.float64)
     push = np.asarray(push, dtype=np.float64)
     zeros = np.zeros_like(servo)
     q_servo = np.stack([np.cos(servo / 2), np.sin(servo / 2), zeros, zeros], axis=-1)
     q_push = np.stack([np.cos(push / 2), zeros, np.sin(push / 2), zeros], axis=-1)
-    q_arm = np.array([_rot_to_quat(r) for r in geometry.arm_rotation])  # (n, 4)
-    return _quat_mul(_quat_mul(q_arm[None], q_servo), q_push)
+    q_arm = frames.rot_to_quat(np.asarray(geometry.arm_rotation))  # (n, 4)
+    m, n = servo.shape
+    arm = np.broadcast_to(q_arm[None], (m, n, 4)).reshape(-1, 4)
+    q = frames.quat_mul(frames.quat_mul(arm, q_servo.reshape(-1, 4)), q_push.reshape(-1, 4))
+    return q.reshape(m, n, 4)
 
 
 def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
@@ -620,6 +594,8 @@ def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
     """Send every entity of ``plan`` to ``rec``."""
     import rerun as rr
+
+    from . import frames
 
     log: FlightLog = plan["log"]
     geometry: RotorGeometry = plan["geometry"]
@@ -658,7 +634,7 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
     for i in range(n_rotors):
         rotor = f"{VEHICLE}/rotor{i + 1}"
         if plan["rotor_quat_wxyz"] is None:
-            q = _rot_to_quat(geometry.arm_rotation[i])
+            q = frames.rot_to_quat(geometry.arm_rotation[i])
             rec.log(rotor, rr.Transform3D(translation=geometry.position[i],
                                           quaternion=rr.Quaternion(xyzw=_xyzw(q))), static=True)
     for path, points in plan["paths"].items():
@@ -724,8 +700,8 @@ def _rgba8(rgba: np.ndarray) -> tuple[int, int, int, int]:
 def _send_geoms(rec: rr.RecordingStream, scene: _ModelScene) -> None:
     """Each drawn geom as a static shape at ``{body}/{geom}``, placed by its pose in the body
     frame (``geom_pos``, ``geom_quat``); bodies welded to the world get their static pose."""
-    import rerun as rr
     import mujoco
+    import rerun as rr
 
     m = scene.model
     gt = mujoco.mjtGeom

@@ -24,7 +24,7 @@ equation (eq. 3, inverted, with R1 of eq. 2).
 """
 
 from importlib import import_module
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 #: The public names and their modules, imported on first use: the compiled layer 1
 #: (`tiltquad.allocation.pinv`, which the flight loop uses) loads without MuJoCo and DAQP.
@@ -36,7 +36,31 @@ _LAZY = {
     "paper_reference_wrenches": "trajectory",
 }
 
-__all__ = sorted(_LAZY)
+__all__ = sorted([*_LAZY, "Allocates", "HasFastPath"])
+
+
+@runtime_checkable
+class Allocates(Protocol):
+    """What a flight needs of an allocator (`tiltquad.sim.simulate`): ``allocate(wrench,
+    previous, failed, *, up)`` -> an `Allocation`, and ``lift_floor`` (N or None: whether it
+    wants ``up``, the world's up axis in the body frame)."""
+
+    lift_floor: Any
+
+    def allocate(self, wrench: Any, previous: Any = None, failed: Any = None, *,
+                 up: Any = None) -> Any: ...
+
+
+@runtime_checkable
+class HasFastPath(Protocol):
+    """An allocator whose layer 1 the flight loop can run compiled: ``fast_path(failed)`` ->
+    a `FastPath` (or None for a rotor set without one) and ``answer_from_fast_path`` (the
+    `Allocation` of an answer the loop made)."""
+
+    def fast_path(self, failed: Any = None) -> Any: ...
+
+    def answer_from_fast_path(self, failed: Any, margin: float, w: Any, big: Any,
+                              cmd: Any) -> Any: ...
 
 
 def __getattr__(name: str) -> Any:

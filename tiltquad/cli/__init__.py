@@ -46,8 +46,10 @@ from .common import (
     GAIN_GROUPS,
     GAIN_NAMES,
     PLANTS,
+    REFERENCE_NAMES,
     TERMINATE_REQUESTED,
     TERMINATED_TEXT,
+    VARIANT_NAMES,
     Parser,
     Terminated,
     UsageError,
@@ -60,6 +62,8 @@ from .common import (
     gain_item,
     lift_floor,
     pause_collector,
+    positive_float,
+    reference_name,
     resume_collector,
     seconds,
     seed,
@@ -105,6 +109,15 @@ def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool) -> None
     p.add_argument("--plant", default="mujoco", choices=PLANTS)
     if controller:
         p.add_argument("--controller", default="aftnc", choices=CONTROLLERS)
+    p.add_argument("--reference", type=reference_name, default="paper",
+                   metavar="|".join(REFERENCE_NAMES) + "|FILE.csv",
+                   help="what to fly: the paper's 6-DOF scenario (default), a hover, a "
+                        "figure-eight, a yaw spin at 0.5 rad/s, or timed poses from a CSV file "
+                        "(header t,x,y,z,phi,theta,psi)")
+    p.add_argument("--variant", choices=VARIANT_NAMES, default=None,
+                   help="MuJoCo plant: the realistic vehicle (default: servos with speed and "
+                        "torque limits, spinning propellers) or the ideal one (massless tilt "
+                        "groups, ideal servos)")
     p.add_argument("--duration", type=duration, default=20.0, metavar="S",
                    help="simulated time, s (default 20)")
     p.add_argument("--dt", type=seconds("--dt"), default=1e-3, metavar="S",
@@ -153,6 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write the flight log to this Rerun file")
     fly.add_argument("--metrics", type=Path, metavar="F.json",
                      help="write the metrics object to this JSON file")
+    fly.add_argument("--video", type=Path, metavar="F.mp4",
+                     help="MuJoCo plant: render the flight offscreen into this H.264 MP4 (and "
+                          "into the .rrd with --rrd)")
+    fly.add_argument("--fps", type=positive_float("--fps"), default=30.0, metavar="FPS",
+                     help="video frames per simulated second (default 30)")
+    fly.add_argument("--size", default="640x480", metavar="WxH",
+                     help="video frame size in pixels (default 640x480)")
+    fly.add_argument("--camera", default="track", metavar="NAME",
+                     help="the model's camera to render from (default track)")
 
     cmp_ = sub.add_parser("compare", help="AFTNC against ANC on the same plant and seed")
     _add_flight_options(cmp_, controller=False)

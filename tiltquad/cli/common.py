@@ -21,6 +21,10 @@ if TYPE_CHECKING:
     from ..sim import FlightLog
 
 PLANTS = ("mujoco", "paper")
+#: ``--reference`` names (`tiltquad.references.REFERENCES`; a path ending in .csv reads a file).
+REFERENCE_NAMES = ("paper", "hover", "figure8", "yaw-spin")
+#: ``--variant`` names (`tiltquad.model.VARIANTS`).
+VARIANT_NAMES = ("realistic", "ideal")
 EXIT_COMPLETED, EXIT_STOPPED, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a program killed by it
 #: Gain groups of ``--gain GROUP.NAME=VALUE``: the rotational (Table 1) and translational
@@ -133,6 +137,21 @@ finite = _checked(float, math.isfinite, "expected a number, got {text}",
                   "expected a finite number, got {text}")
 
 
+def positive_float(flag: str):
+    """The argparse type of option ``flag``: a finite number > 0."""
+    return _checked(float, lambda v: math.isfinite(v) and v > 0,
+                    f"{flag} must be a number, got {{text}}", f"{flag} must be > 0, got {{text}}")
+
+
+def reference_name(text: str) -> str:
+    """The argparse type of ``--reference``: a library name or a path ending in .csv (read and
+    checked when the flight is set up)."""
+    if text in REFERENCE_NAMES or text.lower().endswith(".csv"):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"--reference must be one of {', '.join(REFERENCE_NAMES)} or a FILE.csv, got {text!r}")
+
+
 def syntax(parse):
     """An argparse type from a parser that raises ValueError (its message kept)."""
     def wrapped(text: str):
@@ -208,12 +227,14 @@ def flight_output(path: Path, status: str) -> Path:
     return path.with_name(f"{path.stem}.{status}{path.suffix}")
 
 
-def write_rrd(log: FlightLog, plant: Any, path: Path) -> None:
-    """Write ``log`` to the Rerun file ``path`` with ``plant``'s rotor geometry (if it has
-    one); imports Rerun."""
+def write_rrd(log: FlightLog, plant: Any, path: Path, video: Any = None) -> None:
+    """Write ``log`` to the Rerun file ``path`` with ``plant``'s rotor geometry and model (if
+    it has them) and a recorded ``video`` (`tiltquad.video.EncodedVideo`, or None); imports
+    Rerun."""
     from ..rerun_log import write_rrd as write
 
-    write(log, path, geometry=getattr(plant, "geometry", None))
+    write(log, path, getattr(plant, "geometry", None),
+          model=getattr(plant, "render_model", None), video=video)
 
 
 def _fmt(v: Any) -> str:

@@ -35,26 +35,30 @@ from .common import (
 )
 
 
-def _load_model(path: Path | None, *, scene: bool):
+def _load_model(path: Path | None, *, scene: bool, variant: str | None = None):
     from ..model import load_model
 
     try:
-        return load_model(path, scene=scene and path is None)
+        return load_model(path, scene=scene and path is None, variant=variant)
     except (OSError, ValueError) as exc:  # FileNotFoundError, a file that does not compile
         raise UsageError(f"--model: {exc}") from None
 
 
 def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3,
-               lift_floor: float | None = None):
+               lift_floor: float | None = None, variant: str | None = None):
     """The plant called ``name`` ('mujoco' or 'paper') and its allocator (None for 'paper'),
     with a lift floor of ``lift_floor`` times the vehicle's weight (0 or None: none). Mass, inertia
     and every actuator number come from the compiled MuJoCo model (``model``: an MJCF file;
-    default the package's). Raises UsageError for an unknown name, a missing or invalid
-    model, a control period ``dt`` that is not a multiple of the physics step, or a lift
-    floor on the paper plant."""
+    default the package's) of ``variant`` (`tiltquad.model.VARIANTS`; None: the realistic
+    vehicle). Raises UsageError for an unknown name, a missing or invalid model, a control
+    period ``dt`` that is not a multiple of the physics step, or a lift floor or a variant on
+    the paper plant."""
     if name not in PLANTS:
         raise UsageError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")
-    mj_model = _load_model(model, scene=name == "mujoco")
+    if name == "paper" and variant is not None:
+        raise UsageError("--variant needs the MuJoCo plant (the paper plant is the rigid-body "
+                         "model of eq. 3)")
+    mj_model = _load_model(model, scene=name == "mujoco", variant=variant)
     if name == "paper":
         if lift_floor is not None:
             raise UsageError("--lift-floor needs the MuJoCo plant (the paper plant has no "
@@ -68,7 +72,7 @@ def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3,
         except ValueError as exc:
             raise UsageError(f"--model: {exc}") from None
     from ..allocation import Allocator
-    from ..mujoco_plant import MujocoPlant
+    from ..plants import MujocoPlant
 
     h = float(mj_model.opt.timestep)
     ratio = dt / h
@@ -96,6 +100,8 @@ class FlightSetup:
     seed: int
     duration: float
     log_window: float | None = None
+    reference: Any = None
+    reference_name: str = "paper"
 
 
 def _faults(args: argparse.Namespace, plant: Any, allocator: Any) -> FaultSchedule:
@@ -119,7 +125,9 @@ def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
     floor = getattr(args, "lift_floor", None)
     if floor is None and getattr(args, "fail_rotor", None) and args.plant == "mujoco":
         floor = FAULT_LIFT_FLOOR  # the default with a rotor failure; none otherwise
-    plant, allocator = make_plant(args.plant, model=args.model, dt=args.dt, lift_floor=floor)
+    plant, allocator = make_plant(args.plant, model=args.model, dt=args.dt, lift_floor=floor,
+                                  variant=getattr(args, "variant", None))
+    reference = make_reference(getattr(args, "reference", "paper"))
     try:  # too short for one step, or a log too big for this machine
         log_rows(args.duration, plant.dt, getattr(args, "log_window", None))
     except ValueError as exc:
@@ -131,7 +139,19 @@ def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
         raise UsageError(str(exc)) from None
     return FlightSetup(args.plant, controller, plant, allocator, ctrl,
                        _faults(args, plant, allocator), args.seed, args.duration,
-                       getattr(args, "log_window", None))
+                       getattr(args, "log_window", None), reference,
+                       getattr(args, "reference", "paper"))
+
+
+def make_reference(name: str):
+    """The reference ``--reference`` names: a library reference or a CSV file (read and
+    checked now: a bad file is a UsageError naming the line)."""
+    from ..references import reference_from_name
+
+    try:
+        return reference_from_name(name)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--reference: {exc}") from None
 
 
 def default_setup(plant_name: str, controller: str, duration: float, seed: int) -> FlightSetup:
@@ -143,8 +163,9 @@ def default_setup(plant_name: str, controller: str, duration: float, seed: int) 
     return setup_flight(args, controller)
 
 
-def fly(setup: FlightSetup) -> FlightLog:
-    """Fly one `FlightSetup`, with a progress bar on a terminal."""
+def fly(setup: FlightSetup, hook: Any = None, hook_every: int = 1) -> FlightLog:
+    """Fly one `FlightSetup`, with a progress bar on a terminal (and a ``simulate`` hook, e.g.
+    a video recorder)."""
     # `tiltquad.cli.simulate`, looked up when the flight starts, so it can be wrapped there.
     from . import simulate
 
@@ -166,25 +187,56 @@ def fly(setup: FlightSetup) -> FlightLog:
     resume_collector()  # the steps may make garbage: collect it again
     try:
         return simulate(setup.plant, setup.controller, setup.duration,
+                        reference=setup.reference if setup.reference is not None
+                        else make_reference("paper"),
                         allocator=setup.allocator, seed=setup.seed,
                         plant_name=setup.plant_name, progress=progress, faults=setup.faults,
-                        log_window=setup.log_window)
+                        log_window=setup.log_window, hook=hook, hook_every=hook_every)
     finally:
         if bar is not None:
             bar.close()
 
 
+def _video_recorder(args: argparse.Namespace, setup: FlightSetup):
+    """The `tiltquad.video.VideoRecorder` of ``--video`` (None without), its options and the
+    rendering backend checked before the flight (UsageError, one line)."""
+    if args.video is None:
+        return None
+    if setup.plant_name != "mujoco":
+        raise UsageError("--video needs the MuJoCo plant (the paper plant has no model to "
+                         "render)")
+    from .. import video
+
+    try:
+        width, height = video.parse_size(args.size)
+        options = video.video_options(args.video, fps=args.fps, size=(width, height),
+                                      camera=args.camera, model=setup.plant.render_model,
+                                      dt=setup.plant.dt)
+        video.check_backend()
+    except (ValueError, video.BackendError) as exc:
+        raise UsageError(str(exc)) from None
+    return video.VideoRecorder(setup.plant, options, keep_samples=args.rrd is not None)
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     """Run ``tiltquad fly``; returns the exit code."""
-    for path, what in ((args.metrics, "--metrics"), (args.rrd, "--rrd")):
+    paths = [(args.metrics, "--metrics"), (args.rrd, "--rrd"), (args.video, "--video")]
+    for path, what in paths:
         if path is not None:
             check_writable(path, what)
-    if args.metrics is not None and args.rrd is not None and (
-        args.metrics.resolve() == args.rrd.resolve()
-    ):
-        raise UsageError(f"--metrics and --rrd name the same file {str(args.rrd)!r}")
+    given = [(p.resolve(), what) for p, what in paths if p is not None]
+    for i, (a, what_a) in enumerate(given):
+        for b, what_b in given[i + 1:]:
+            if a == b:
+                raise UsageError(f"{what_a} and {what_b} name the same file {str(a)!r}")
     setup = setup_flight(args, args.controller)
-    log = fly(setup)
+    recorder = _video_recorder(args, setup)
+    if recorder is None:
+        log = fly(setup)
+    else:
+        with recorder:
+            log = fly(setup, hook=recorder, hook_every=recorder.every)
+        print(f"video written to {recorder.options.path} ({recorder.frames} frames)")
     m = flight_metrics(log)
     m["events"] = [list(e) for e in log.events]
     print(summary_table({args.controller: {k: v for k, v in m.items() if k != "events"}}))
@@ -192,7 +244,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"  [{t:7.3f} s] {level:5s} {text}")
     report_stop(log)
     for path, write, what in (
-        (args.rrd, lambda p: write_rrd(log, setup.plant, p), "flight log"),
+        (args.rrd, lambda p: write_rrd(log, setup.plant, p,
+                                       recorder.encoded if recorder is not None else None),
+         "flight log"),
         (args.metrics, lambda p: write_json(p, m), "metrics"),
     ):
         if path is None:

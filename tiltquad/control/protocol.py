@@ -7,8 +7,9 @@ A controller is any object with
 * ``reset()``: forget all internal state (called before every flight);
 * ``update(state, reference)``: from the measured `tiltquad.state.State` and the reference
   sample of the step (`tiltquad.references.ReferenceSample`: eta_d, xi_d with two
-  derivatives each) to the body wrench [u; tau_b]: a `tiltquad.state.Wrench`, or 6 numbers
-  (force u in N and torque tau_b in N m about the centre of mass, both in the body frame).
+  derivatives each) to the body wrench [u; tau_b]: a `tiltquad.state.Wrench`, 6 numbers
+  (force u in N and torque tau_b in N m about the centre of mass, both in the body frame), or
+  an object with such a ``wrench`` attribute.
 
 Two optional parts, each its own protocol, so that a flight knows which a controller has:
 
@@ -32,7 +33,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from .._native import Callback
-from ..references import RefSample, ReferenceSample
+from ..references import ReferenceSample, RefSample
 from ..state import State, Wrench, state_from_vector
 
 __all__ = ["AcceptsApplied", "CompiledController", "Controller", "LogsSignals",
@@ -86,11 +87,14 @@ class ReportsExcitation(Protocol):
 
 
 def wrench_vector(value: Any, what: str = "the controller's wrench") -> np.ndarray:
-    """A `Wrench` or 6 numbers as a float array (6,) [u; tau_b].
+    """A `Wrench`, 6 numbers, or an output with a ``wrench`` (the built-in controllers'
+    `tiltquad.control.ControlOutput`) as a float array (6,) [u; tau_b].
 
     Raises:
         TypeError / ValueError: anything else (one line naming it and the value).
     """
+    if not isinstance(value, Wrench) and isinstance(getattr(value, "wrench", None), Wrench):
+        value = value.wrench
     if isinstance(value, Wrench):
         out = np.concatenate([np.asarray(value.force, dtype=float).ravel(),
                               np.asarray(value.torque, dtype=float).ravel()])

@@ -17,7 +17,6 @@ the wrench goes to the plant as it is. With one (`AllocKernel`, a MuJoCo plant t
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -125,10 +124,6 @@ def act(k, j, pk, ck, ak, lk):
     the command (not finite)."""
 
 
-def last_row(ak, j):
-    """The allocation columns of the last row (no allocation): NaN margin and residual."""
-
-
 def _is(x, cls):
     return getattr(x, "instance_class", None) is cls
 
@@ -164,17 +159,4 @@ def _act(k, j, pk, ck, ak, lk):
             if apply_actuators(pk, ak.cur[2 * n:3 * n], ak.cur[3 * n:], ak.cur[n:2 * n]) != 0:
                 return 2
             return 0
-        return impl
-
-
-@overload(last_row)
-def _last_row(ak, j):
-    if _none(ak):
-        return lambda ak, j: None
-    if _is(ak, AllocKernel):
-        def impl(ak, j):
-            ak.log.margin[j] = math.nan
-            ak.log.feasible[j] = False
-            for i in range(6):
-                ak.log.residual[j, i] = math.nan
         return impl

@@ -78,6 +78,17 @@ def _saturation_text(answer: Any) -> str:
             f"{', '.join(answer.active) or 'limits'}), margin {answer.margin:.3g}")
 
 
+def _no_fast_path(n: int) -> Any:
+    """A `tiltquad.allocation.pinv.FastPath` of the right types for a rotor set without a
+    compiled layer 1 (the loop never reads it: every demand goes to the allocator)."""
+    from ..allocation.pinv import FastPath
+
+    matrix, rotors = np.zeros((3 * n + 12, 6)), np.zeros((0, 6))
+    matrix.setflags(write=False)
+    rotors.setflags(write=False)
+    return FastPath(matrix, rotors, 3 * n, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0)
+
+
 class QpAllocation:
     """The allocator's QP layers inside the compiled loop: a `tiltquad._native.Callback` that
     answers the demands layer 1 does not take (`tiltquad.sim.actuation.allocate`) with
@@ -95,18 +106,29 @@ class QpAllocation:
         self._n = n
         self._state = np.zeros(1, dtype=ALLOC_STATE)
         self._state["lift"] = int(getattr(allocator, "lift_floor", None) is not None)
+        if not callable(getattr(allocator, "allocate", None)):
+            raise TypeError(f"allocator must be a tiltquad.allocation.Allocator (or have its "
+                            f"allocate method), got {type(allocator).__name__}")
         self.callback = Callback(self._answer)
         self._kernel_cls, self._log_cls = AllocKernel, AllocLog
         self.kernel: Any = None
 
+    def _fast_path(self, failed: frozenset[int] | None) -> Any:
+        """The allocator's compiled layer 1 for ``failed`` (None without one)."""
+        from ..allocation import HasFastPath
+
+        if isinstance(self.allocator, HasFastPath):
+            return self.allocator.fast_path(failed)
+        return None
+
     def build(self, log: FlightLog) -> Any:
         """The `AllocKernel` of the flight, writing the allocation columns of ``log``."""
         n = self._n
-        fast = self.allocator.fast_path(None)
+        fast = self._fast_path(None)
         st = self._state
         st["use_fast"] = int(fast is not None)
         if fast is None:  # a placeholder of the same type, never read
-            fast = self.allocator.fast_path(())
+            fast = _no_fast_path(n)
         rows = fast.matrix.shape[0]
         self.kernel = self._kernel_cls(
             fast=fast, state=st, prev=np.zeros(4 * n), cur=np.zeros(4 * n), big=np.zeros(rows),
@@ -136,12 +158,13 @@ class QpAllocation:
         self.previous = self.previous_answer()
         self._state["by_kernel"] = 0
         self.failed = failed
-        fast = self.allocator.fast_path(failed)
+        fast = self._fast_path(failed)
         self._state["use_fast"] = int(fast is not None)
-        if fast is not None:
-            rows = fast.matrix.shape[0]
-            self.kernel = self.kernel._replace(fast=fast, big=np.zeros(rows),
-                                               prev_big=np.zeros(rows))
+        if fast is None:
+            fast = _no_fast_path(self._n)
+        rows = fast.matrix.shape[0]
+        self.kernel = self.kernel._replace(fast=fast, big=np.zeros(rows),
+                                           prev_big=np.zeros(rows))
 
     def _answer(self, k: int) -> None:
         ak, n = self.kernel, self._n

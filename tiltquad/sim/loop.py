@@ -13,7 +13,8 @@ One control step (`control_step`), whatever the plant, controller or allocator:
     act        the allocator (its compiled pseudo-inverse layer, or its QPs in Python through
                a callback) and the controller told the applied wrench when the demand was
                cut; or, without an allocator, the wrench as it is; the command to the plant
-    physics    the plant's control period (`tiltquad.plants.kernels.advance`)
+    physics    the plant's control period (`tiltquad.plants.kernels.advance`); not after the
+               last step of the flight, whose row and command are logged
 
 Every component is a typed state (a NamedTuple of its arrays) and the stages dispatch on its
 type at compile time: `tiltquad.plants.kernels` (the plants), `tiltquad.control.kernels` (the
@@ -36,10 +37,10 @@ import numpy as np
 from numba import njit
 
 from .. import frames
-from .actuation import act, last_row
 from ..control.kernels import update
 from ..plants.kernels import OK as PLANT_OK
 from ..plants.kernels import advance, log_command, log_row, read_state, touching_floor
+from .actuation import act
 
 #: Why `fly` returned (``LoopKernel.info[0]``; ``info[1]`` is the step k it stopped at).
 CONTINUE = 0  #: steps [k0, k1) done
@@ -169,13 +170,12 @@ def control_step(k, pk, ck, ak, lk, log, plog):
         return code
     if touching_floor(pk):
         return FLOOR
-    if k >= s.last:
-        last_row(ak, j)
-        return LAST
     code = act(k, j, pk, ck, ak, lk)
     if code != 0:
         return CALLBACK if code == 1 else COMMAND_REFUSED
     log_command(pk, plog, j)
+    if k >= s.last:  # the last row: its command is logged, not flown
+        return LAST
     status, sub = advance(pk)
     if status != PLANT_OK:
         lk.info[2], lk.info[3] = status, sub
