@@ -14,18 +14,15 @@
   integrator: wall time and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
-<<<<<<< HEAD
 * rerun: wall time of writing the Rerun log (tiltquad.rerun_log.write_rrd) of the 20 s
   MuJoCo flight at 1 kHz, every field logged.
 * video: the offscreen renderer's cost per frame by size and quality, x264's cost per frame by
   preset, and the MuJoCo flight's wall time and .rrd write time without and with a 640x480,
   30 fps video (tiltquad.video). Not in the default set (run with --only video).
-=======
 * cli (only with ``--only cli``): start-up of the `tiltquad` command, each a fresh process,
   median of 3: ``tiltquad --help``, a usage error, and ``tiltquad fly --controller anc
   --duration 20 --rrd --metrics`` (whole process, its ``wall_s``, the bare import of mujoco,
   numba and rerun measured alongside, and what is left: the command's own overhead).
->>>>>>> t12-cli
 
 Timings are medians over repeated calls; the machine is shared, so compare ratios measured
 in the same run rather than numbers across runs.
@@ -115,12 +112,12 @@ def physics_floor(plant, steps: int, repeats: int = 3) -> float:
     return statistics.median(walls)
 
 
-def _flight(plant_of, controller_of, duration, repeats, **kw):
+def _flight(plant_of, controller_of, duration, repeats, kw=None):
     """Median (wall_s, log) of ``repeats`` flights (a new plant and controller each)."""
     runs = []
     for _ in range(repeats):
         plant = plant_of()
-        extra = kw(plant) if callable(kw) else kw
+        extra = kw(plant) if callable(kw) else (kw or {})
         log = simulate(plant, controller_of(plant), duration, **extra)
         runs.append((log.wall_s, log, plant))
     runs.sort(key=lambda r: r[0])
@@ -262,7 +259,6 @@ def bench_allocation() -> None:
               f"p99 {r['p99_us']:7.1f} us")
 
 
-<<<<<<< HEAD
 def bench_rerun(duration: float, repeats: int = 3) -> None:
     import tempfile
     from pathlib import Path
@@ -389,7 +385,6 @@ def bench_video(duration: float, size: str = "640x480", fps: float = 30.0,
               f"{os.path.getsize(Path(tmp) / 'plain.rrd') / mb:.2f} MB written in "
               f"{rrd_plain:.2f} s, with video {os.path.getsize(Path(tmp) / 'video.rrd') / mb:.2f}"
               f" MB in {rrd_video:.2f} s")
-=======
 def bench_cli(repeats: int = 3, command: list[str] | None = None) -> None:
     """Wall time of `tiltquad` commands, each in a fresh process (median of ``repeats``);
     ``command``: how to start the command (default: the console script beside this Python)."""
@@ -429,7 +424,6 @@ def bench_cli(repeats: int = 3, command: list[str] | None = None) -> None:
           f"{statistics.median(whole):5.2f} s, its wall_s {statistics.median(flight):5.2f} s, "
           f"bare import of mujoco, numba, rerun {statistics.median(bare):5.2f} s; the rest "
           f"(whole - wall_s - bare, per run) {statistics.median(rest):5.2f} s")
->>>>>>> t12-cli
 
 
 def main() -> None:
@@ -446,15 +440,12 @@ def main() -> None:
         bench_integrator(args.duration)
     if "allocation" in parts:
         bench_allocation()
-<<<<<<< HEAD
     if "rerun" in parts:
         bench_rerun(args.duration)
     if "video" in parts:
         bench_video(args.duration)
-=======
     if "cli" in parts:
         bench_cli()
->>>>>>> t12-cli
 
 
 if __name__ == "__main__":
