@@ -12,272 +12,474 @@ Compiled on first use and cached next to this file (``cache=True``).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 
-@njit(cache=True, fastmath=True)
-def _orthogonalise(u, r, v, c):
-    """One Gram-Schmidt pass of v against the rows 0..r-1 of u, in place: v -= u_k (u_k . v)
-    row by row, the coefficients added to c (r,). Returns |v| after the pass."""
-    h = v.shape[0]
-    for k in range(r):
+class LowRankState(NamedTuple):
+    """The arrays and constants of `tiltquad.estimation.LowRankScheme`, passed to the
+    ``lowrank_*`` kernels as one argument (`lowrank_views` makes it). r = scal[0] is the
+    current rank, R = max_rank, h the regressor size, n = R + 1: the factor holds up to n rows
+    while a step adds one. All arrays are views of three buffers (`lowrank_buffers`).
+
+    Fields: u (n, h) the orthonormal rows U; m (n, n) the core M / sigma; hq (3, n)
+    H = U Q / sigma; g (3, n) G = U W; omega (3, n) Omega of W_hat = W + U^T Omega; ell (3, n)
+    U L; qp (3, h) Q_perp / sigma; wt (3, h) W; work (2, h) scratch; qsq (3,)
+    |Q_perp_i|^2 / sigma^2; scal (3,) [r, sigma, |W|^2]; norms (3,) |L_i| of the last update;
+    a, w the decay of P_{k+1} = a P_k + w s s^T; max_rank R; rtol the drop tolerance
+    (relative to tr M).
+    """
+
+    u: np.ndarray
+    m: np.ndarray
+    hq: np.ndarray
+    g: np.ndarray
+    omega: np.ndarray
+    ell: np.ndarray
+    qp: np.ndarray
+    wt: np.ndarray
+    work: np.ndarray
+    qsq: np.ndarray
+    scal: np.ndarray
+    norms: np.ndarray
+    a: float
+    w: float
+    max_rank: int
+    rtol: float
+
+
+def lowrank_buffers(size: int, max_rank: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three zeroed buffers of a `LowRankState` for regressors of dimension ``size``:
+    rows (n + 8, h) = [U; Q_perp; W; work], core (n + 12, n) = [M; H; G; Omega; U L],
+    vec (9,) = [|Q_perp_i|^2; rank, sigma, |W|^2; |L_i|] with sigma = 1, n = max_rank + 1."""
+    n = max_rank + 1
+    vec = np.zeros(9)
+    vec[4] = 1.0
+    return np.zeros((n + 8, size)), np.zeros((n + 12, n)), vec
+
+
+@njit(cache=True)
+def lowrank_views(rows, core, vec, a, w, max_rank, rtol):
+    """The `LowRankState` of the buffers of `lowrank_buffers` (views, no copy)."""
+    n = core.shape[1]
+    return LowRankState(rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6],
+                        core[n + 6:n + 9], core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6],
+                        rows[n + 6:n + 8], vec[0:3], vec[3:6], vec[6:9], a, w, max_rank, rtol)
+
+
+#: Inverse-iteration sweeps of `_weakest` (two: the residual is then at round-off of the
+#: shift, see docs/control.md).
+WEAKEST_SWEEPS = 2
+#: At most this many directions are dropped in one step (2: the rank can shrink while one row
+#: is added each step).
+MAX_DROPS = 2
+
+
+@njit(cache=True)
+def _dot(x, y):
+    """x . y for two 1-D arrays of one length, summed in a fixed order: eight interleaved
+    partial sums (lanes j mod 8), added pairwise, then the tail. No fastmath: the order is
+    the source's, so the result is the same whichever function this is inlined into."""
+    n = x.shape[0]
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+    j = 0
+    while j + 8 <= n:
+        s0 += x[j] * y[j]
+        s1 += x[j + 1] * y[j + 1]
+        s2 += x[j + 2] * y[j + 2]
+        s3 += x[j + 3] * y[j + 3]
+        s4 += x[j + 4] * y[j + 4]
+        s5 += x[j + 5] * y[j + 5]
+        s6 += x[j + 6] * y[j + 6]
+        s7 += x[j + 7] * y[j + 7]
+        j += 8
+    acc = ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7))
+    while j < n:
+        acc += x[j] * y[j]
+        j += 1
+    return acc
+
+
+@njit(cache=True)
+def _axpy(alpha, x, y):
+    """y += alpha x (1-D arrays of one length), in place."""
+    for j in range(y.shape[0]):
+        y[j] += alpha * x[j]
+
+
+@njit(cache=True)
+def _dots4(u0, u1, u2, u3, x, out, k):
+    """out[k + i] = u_i . x for four 1-D arrays u_i of x's length, in one pass over x: two
+    partial sums per row (even and odd j), then added. Four rows share each load of x, which
+    makes the pass about 1.4x faster than four `_dot` calls (the loop is not vectorised:
+    without fastmath LLVM keeps the order of the sums)."""
+    n = x.shape[0]
+    a0 = a1 = b0 = b1 = c0 = c1 = d0 = d1 = 0.0
+    j = 0
+    while j + 2 <= n:
+        x0 = x[j]
+        x1 = x[j + 1]
+        a0 += u0[j] * x0
+        a1 += u0[j + 1] * x1
+        b0 += u1[j] * x0
+        b1 += u1[j + 1] * x1
+        c0 += u2[j] * x0
+        c1 += u2[j + 1] * x1
+        d0 += u3[j] * x0
+        d1 += u3[j + 1] * x1
+        j += 2
+    if j < n:
+        x0 = x[j]
+        a0 += u0[j] * x0
+        b0 += u1[j] * x0
+        c0 += u2[j] * x0
+        d0 += u3[j] * x0
+    out[k] = a0 + a1
+    out[k + 1] = b0 + b1
+    out[k + 2] = c0 + c1
+    out[k + 3] = d0 + d1
+
+
+@njit(cache=True)
+def _rows_dot(u, r, lo, hi, x, out):
+    """out[k] = u[k, lo:hi] . x for k < r (`_dots4` on blocks of four rows, `_dot` on the
+    rest)."""
+    k = 0
+    while k + 4 <= r:
+        _dots4(u[k, lo:hi], u[k + 1, lo:hi], u[k + 2, lo:hi], u[k + 3, lo:hi], x, out, k)
+        k += 4
+    while k < r:
+        out[k] = _dot(u[k, lo:hi], x)
+        k += 1
+
+
+@njit(cache=True)
+def _rows_axpy(u, r, c, scale, v):
+    """v += scale * sum_k c[k] u[k] over the rows k < r, four rows per pass over v (the
+    terms of a block added pairwise, then to v)."""
+    k = 0
+    while k + 4 <= r:
+        u0, u1, u2, u3 = u[k], u[k + 1], u[k + 2], u[k + 3]
+        c0, c1 = scale * c[k], scale * c[k + 1]
+        c2, c3 = scale * c[k + 2], scale * c[k + 3]
+        for j in range(v.shape[0]):
+            v[j] += (c0 * u0[j] + c1 * u1[j]) + (c2 * u2[j] + c3 * u3[j])
+        k += 4
+    while k < r:
+        _axpy(scale * c[k], u[k], v)
+        k += 1
+
+
+@njit(cache=True)
+def lowrank_rescale(st):
+    """Fold the decay scalar sigma = scal[1] into the stored M, H and Q_perp (sigma <- 1)."""
+    sigma = st.scal[1]
+    n = int(st.scal[0])
+    for i in range(n):
+        for k in range(n):
+            st.m[i, k] *= sigma
+    for i in range(3):
+        for k in range(n):
+            st.hq[i, k] *= sigma
+        for j in range(st.qp.shape[1]):
+            st.qp[i, j] *= sigma
+        st.qsq[i] *= sigma * sigma
+    st.scal[1] = 1.0
+
+
+@njit(cache=True)
+def _weakest(m, n, shift, chol, q):
+    """An approximation q (n,) of the eigenvector of the weakest eigenvalue of the symmetric
+    positive semi-definite M = m[:n, :n], by `WEAKEST_SWEEPS` sweeps of inverse iteration
+    with (M + shift I), factorised by Cholesky with its pivots floored at ``shift`` (M is
+    numerically singular), started from the vector of ones. Returns |M q| (the residual that
+    decides the drop). chol: (n, n) scratch."""
+    for j in range(n):
+        d = m[j, j] + shift
+        for k in range(j):
+            d -= chol[j, k] * chol[j, k]
+        d = math.sqrt(max(d, shift))
+        chol[j, j] = d
+        for i in range(j + 1, n):
+            acc = m[i, j]
+            for k in range(j):
+                acc -= chol[i, k] * chol[j, k]
+            chol[i, j] = acc / d
+    for i in range(n):
+        q[i] = 1.0
+    for _ in range(WEAKEST_SWEEPS):
+        for i in range(n):  # L z = q
+            acc = q[i]
+            for k in range(i):
+                acc -= chol[i, k] * q[k]
+            q[i] = acc / chol[i, i]
+        _normalise(q, n)
+        for i in range(n - 1, -1, -1):  # L^T q = z
+            acc = q[i]
+            for k in range(i + 1, n):
+                acc -= chol[k, i] * q[k]
+            q[i] = acc / chol[i, i]
+        _normalise(q, n)
+    res = 0.0
+    for i in range(n):
         acc = 0.0
-        for j in range(h):
-            acc += u[k, j] * v[j]
-        c[k] += acc
-        for j in range(h):
-            v[j] -= acc * u[k, j]
-    rho = 0.0
-    for j in range(h):
-        rho += v[j] * v[j]
-    return math.sqrt(rho)
+        for k in range(n):
+            acc += m[i, k] * q[k]
+        res += acc * acc
+    return math.sqrt(res)
 
 
-@njit(cache=True, fastmath=True)
-def lowrank_update(u, hm, g, omega, ell, qp, wt, qsq, rank, sigma, s, y, a, w, norms):
+@njit(cache=True)
+def _normalise(q, n):
+    nq = 0.0
+    for i in range(n):
+        nq += q[i] * q[i]
+    nq = 1.0 / math.sqrt(nq)
+    for i in range(n):
+        q[i] *= nq
+
+
+@njit(cache=True)
+def _drop(st, n, q, p, flush, slot):
+    """Drop the direction x = U[:n]^T q (q (n,) unit) from the factor's first n rows: the
+    Householder reflection T = I - beta p p^T with T q = -+e_{n-1} rotates rows 0..n-1 of U
+    (two passes over them), M <- T M T, H, G, Omega <- (.) T; then x is row n-1, and its
+    Omega and H coordinates move into W and Q_perp (so W_hat and Q stay exact; G needs no
+    change: the kept rows are orthogonal to x): flush[0:3, slot] and flush[3:6, slot] get
+    them for the caller's last pass. The caller sets the rank to n - 1."""
+    u, m, work = st.u, st.m, st.work
+    sgn = 1.0 if q[n - 1] >= 0.0 else -1.0
+    for k in range(n):
+        p[k] = q[k]
+    p[n - 1] += sgn
+    pp = 0.0
+    for k in range(n):
+        pp += p[k] * p[k]
+    beta = 2.0 / pp
+    yv = work[1]
+    yv[:] = 0.0
+    _rows_axpy(u, n, p, 1.0, yv)
+    for k in range(n):
+        _axpy(-beta * p[k], yv, u[k])
+    # M <- T M T = M - beta (p t^T + t p^T) + beta^2 (p . t) p p^T, t = M p
+    t = np.empty(n)
+    pt = 0.0
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += m[i, k] * p[k]
+        t[i] = acc
+        pt += p[i] * acc
+    for i in range(n):
+        for k in range(n):
+            m[i, k] += (beta * beta * pt * p[k] - beta * t[k]) * p[i] - beta * t[i] * p[k]
+    for arr in (st.hq, st.g, st.omega):
+        for i in range(3):
+            acc = 0.0
+            for k in range(n):
+                acc += arr[i, k] * p[k]
+            acc *= beta
+            for k in range(n):
+                arr[i, k] -= acc * p[k]
+    # x = row n - 1 now; its coordinates go to W and Q_perp (the caller's last pass), and
+    # |W_i|^2 gains 2 omega_x (W_i . x) + omega_x^2 with W_i . x = G_i,x.
+    for i in range(3):
+        ox = st.omega[i, n - 1]
+        st.scal[2] += (2.0 * st.g[i, n - 1] + ox) * ox
+        flush[i, slot] = ox
+        flush[3 + i, slot] = st.hq[i, n - 1]
+        st.hq[i, n - 1] = st.g[i, n - 1] = st.omega[i, n - 1] = st.ell[i, n - 1] = 0.0
+    for k in range(n):
+        m[k, n - 1] = m[n - 1, k] = 0.0
+
+
+@njit(cache=True)
+def lowrank_update(st, s, y):
     """One step of P = U^T M U (rank r) and Q for `LowRankScheme.update`, in place, and the
-    norms |L_i| of L = P W_hat - Q into norms (3,).
+    norms |L_i| of L = P W_hat - Q into st.norms.
 
-    Q is kept as U^T H + Q_perp with Q_perp orthogonal to the rows of U, so that
+    s (h,) is split by classical Gram-Schmidt, twice, into U^T c + v; v / |v| becomes row r
+    of U (bordering M and H), or, when |v| <= 1e-12 |s|, joins Q_perp. Then up to
+    `MAX_DROPS` directions are dropped (`_drop`): the weakest direction q of M (`_weakest`)
+    while |M q| <= rtol tr(M), and whenever the rank exceeds max_rank. Q is kept as
+    U^T H + Q_perp with Q_perp orthogonal to the rows of U, so that
     |L_i|^2 = sigma^2 (|(M~ (G + Omega))_i - H~_i|^2 + |Q_perp~_i|^2) costs O(r), and L itself
-    (h entries) is never formed. Shapes: u (R, h), hm (3 + R, R) = [H; M] / sigma, g, omega,
-    ell (3, R), qp (3, h) = Q_perp / sigma, wt (3, h), qsq (3,) = |qp_i|^2, s (h,), y (3,).
-    Returns the new (rank, sigma)."""
-    big_r, h = u.shape
-    r = rank
-    sigma = sigma * a
-    inv = w / sigma
-    norm_s = 0.0
-    for j in range(h):
-        norm_s += s[j] * s[j]
-    norm_s = math.sqrt(norm_s)
+    (h entries) is never formed."""
+    u, m, hq, g, omega, qp, wt = st.u, st.m, st.hq, st.g, st.omega, st.qp, st.wt
+    if st.scal[1] < 1e-100:
+        lowrank_rescale(st)
+    r = int(st.scal[0])
+    h = u.shape[1]
+    sigma = st.scal[1] * st.a
+    inv = st.w / sigma
+    norm_s = math.sqrt(_dot(s, s))
     if norm_s > 0.0:
-        c = np.zeros(r)
-        v = s.copy()
-        rho = _orthogonalise(u, r, v, c)
-        append = rho > 1e-12 * norm_s and r < big_r
-        if append:  # second Gram-Schmidt pass keeps U orthonormal to round-off
-            rho = _orthogonalise(u, r, v, c)
-        # [H; M] += w [y; c] c^T
+        c = np.zeros(r + 1)
+        c2 = np.empty(r)
+        v = st.work[0]
+        v[:] = s
+        _rows_dot(u, r, 0, h, s, c)
+        _rows_axpy(u, r, c, -1.0, v)
+        _rows_dot(u, r, 0, h, v, c2)  # the second pass keeps U orthonormal to round-off
+        _rows_axpy(u, r, c2, -1.0, v)
         for k in range(r):
-            ck = inv * c[k]
-            for i in range(3):
-                hm[i, k] += inv * y[i] * c[k]
-            for l in range(r):
-                hm[3 + l, k] += c[l] * ck
+            c[k] += c2[k]
+        rho = math.sqrt(_dot(v, v))
+        append = rho > 1e-12 * norm_s
+        d = np.zeros(3)  # the new row's coordinates of Q_perp, which loses them
+        # flush[:, m]: Omega (rows 0-2) and H (rows 3-5) coordinates of the m-th dropped row
+        flush = np.zeros((6, MAX_DROPS))
+        inv_rho = 0.0
         if append:
+            ur = u[r]
+            inv_rho = 1.0 / rho
             for j in range(h):
-                u[r, j] = v[j] / rho
-            for k in range(r):
-                hm[3 + k, r] = hm[3 + r, k] = inv * rho * c[k]
-            hm[3 + r, r] = inv * rho * rho
+                ur[j] = v[j] * inv_rho
+            c[r] = rho
+            dg = np.empty(6)  # Q_perp_i . u_new, W_i . u_new
+            _dots4(qp[0], qp[1], qp[2], wt[0], ur, dg, 0)
+            dg[4] = _dot(wt[1], ur)
+            dg[5] = _dot(wt[2], ur)
             for i in range(3):
-                d = 0.0
-                aw = 0.0
-                for j in range(h):
-                    d += qp[i, j] * u[r, j]
-                    aw += wt[i, j] * u[r, j]
-                # H of the new row: Q_perp . u_r plus this step's w y_i (s . u_r = rho)
-                hm[i, r] = d + inv * y[i] * rho
-                g[i, r] = aw
+                d[i] = dg[i]
+                hq[i, r] = dg[i]
+                g[i, r] = dg[3 + i]
                 omega[i, r] = 0.0
-                sq = 0.0  # Q_perp loses its component along u_r
-                for j in range(h):
-                    qp[i, j] -= d * u[r, j]
-                    sq += qp[i, j] * qp[i, j]
-                qsq[i] = sq
             r += 1
         else:  # the part of s off the factor joins Q_perp
             for i in range(3):
-                ci = inv * y[i]
-                sq = 0.0
+                _axpy(inv * y[i], v, qp[i])
+        # [H; M] += w [y; c] c^T (bordered when a row was added)
+        for k in range(r):
+            ck = inv * c[k]
+            for i in range(3):
+                hq[i, k] += y[i] * ck
+            for l in range(r):
+                m[l, k] += c[l] * ck
+        # Drop the weakest directions while they are below rtol tr(M), and beyond max_rank.
+        # (r <= max_rank + 1 here, so a forced drop is the first one.)
+        drops = 0
+        while r > 0 and drops < MAX_DROPS:
+            forced = r > st.max_rank
+            tr = 0.0
+            for k in range(r):
+                tr += m[k, k]
+            if not tr > 0.0:
+                break
+            q = np.empty(r)
+            res = _weakest(m, r, st.rtol * tr, np.empty((r, r)), q)
+            if not (forced or res <= st.rtol * tr):
+                break
+            _drop(st, r, q, np.empty(r), flush, drops)
+            r -= 1
+            drops += 1
+        # Last pass over Q_perp and W: Q_perp -= d u_new (u_new = v / rho), the dropped rows
+        # x_m (rows r .. r + drops - 1 of u) into W and Q_perp. Q_perp was orthogonal to
+        # u_new and the x_m after the first step, and the x_m are orthonormal, so
+        # |Q_perp_i|^2 changes by -d_i^2 + sum_m H_i,x_m^2 (exact after the non-append
+        # path, which adds a v that is not orthogonal to Q_perp).
+        for i in range(3):
+            di = -d[i] * inv_rho
+            qpi, wti = qp[i], wt[i]
+            h0, o0 = flush[3 + i, 0], flush[i, 0]
+            h1, o1 = flush[3 + i, 1], flush[i, 1]
+            if drops == 0:
+                if append:
+                    _axpy(di, v, qpi)
+            elif drops == 1:
+                x0 = u[r]
                 for j in range(h):
-                    qp[i, j] += ci * v[j]
-                    sq += qp[i, j] * qp[i, j]
-                qsq[i] = sq
+                    qpi[j] += di * v[j] + h0 * x0[j]
+                    wti[j] += o0 * x0[j]
+            else:
+                x0, x1 = u[r + 1], u[r]
+                for j in range(h):
+                    qpi[j] += di * v[j] + (h0 * x0[j] + h1 * x1[j])
+                    wti[j] += o0 * x0[j] + o1 * x1[j]
+            if append:
+                st.qsq[i] = max(st.qsq[i] - d[i] * d[i] + (h0 * h0 + h1 * h1), 0.0)
+            else:
+                st.qsq[i] = _dot(qpi, qpi)
+    st.scal[0] = r
+    st.scal[1] = sigma
     # U L = sigma (M~ (G + Omega) - H~); |L_i|^2 = |U L_i|^2 + sigma^2 |Q_perp~_i|^2
     for i in range(3):
         nl = 0.0
         for k in range(r):
             acc = 0.0
             for l in range(r):
-                acc += (g[i, l] + omega[i, l]) * hm[3 + l, k]
-            e = sigma * (acc - hm[i, k])
-            ell[i, k] = e
+                acc += (g[i, l] + omega[i, l]) * m[l, k]
+            e = sigma * (acc - hq[i, k])
+            st.ell[i, k] = e
             nl += e * e
-        norms[i] = math.sqrt(nl + sigma * sigma * qsq[i])
-    return r, sigma
+        st.norms[i] = math.sqrt(nl + sigma * sigma * st.qsq[i])
 
 
 @njit(cache=True)
-def lowrank_rescale(hm, qp, qsq, scal):
-    """Fold the decay scalar sigma = scal[1] into the stored [H; M] and Q_perp (sigma <- 1)."""
-    sigma = scal[1]
-    for i in range(hm.shape[0]):
-        for k in range(hm.shape[1]):
-            hm[i, k] *= sigma
-    for i in range(qp.shape[0]):
-        for j in range(qp.shape[1]):
-            qp[i, j] *= sigma
-        qsq[i] *= sigma * sigma
-    scal[1] = 1.0
-
-
-@njit(cache=True)
-def lowrank_truncate(u, hm, g, omega, qp, wt, qsq, scal, max_rank, rtol):
-    """The truncation of `LowRankScheme`: diagonalise M, keep the eigen-directions above
-    rtol * lambda_max, at most max_rank of them and at least one row fewer than now (the
-    strongest), rotate U to them (`lowrank_flush_rotate`). scal = [rank, sigma, |W|^2] is
-    updated in place."""
-    lowrank_rescale(hm, qp, qsq, scal)
-    r = int(scal[0])
-    lam, vec = np.linalg.eigh(hm[3:3 + r, :r].copy())  # ascending
-    top = max(lam[r - 1], 0.0)
-    first = max(r - max_rank, 1)  # drop at least one, keep at most max_rank
-    while first < r and not lam[first] > rtol * top:
-        first += 1
-    scal[2] = lowrank_flush_rotate(u, omega, wt, qp, qsq, g, hm, r, np.ascontiguousarray(vec),
-                                   lam, first)
-    scal[0] = r - first
-
-
-@njit(cache=True)
-def lowrank_weight_norm(g, omega, scal):
+def lowrank_weight_norm(st):
     """Frobenius norm of W_hat = W + U^T Omega from |W|^2 + 2 <G, Omega> + |Omega|^2 (U has
     orthonormal rows; |W|^2 = scal[2] is carried along)."""
-    r = int(scal[0])
-    sq = scal[2]
+    r = int(st.scal[0])
+    sq = st.scal[2]
     for i in range(3):
         for k in range(r):
-            sq += (2.0 * g[i, k] + omega[i, k]) * omega[i, k]
+            sq += (2.0 * st.g[i, k] + st.omega[i, k]) * st.omega[i, k]
     return math.sqrt(max(sq, 0.0))
 
 
 @njit(cache=True)
-def lowrank_step(u, hm, g, omega, ell, qp, wt, qsq, scal, norms, s, y, a, w, max_rank, rtol):
-    """`LowRankScheme.update`: truncate when the factor is full (its capacity below h), or
-    rescale before sigma underflows, then `lowrank_update` (|L_i| into norms)."""
-    cap, h = u.shape
-    if int(scal[0]) == cap and cap < h:
-        lowrank_truncate(u, hm, g, omega, qp, wt, qsq, scal, max_rank, rtol)
-    elif scal[1] < 1e-100:
-        lowrank_rescale(hm, qp, qsq, scal)
-    r, sigma = lowrank_update(u, hm, g, omega, ell, qp, wt, qsq, int(scal[0]), scal[1], s, y,
-                              a, w, norms)
-    scal[0] = r
-    scal[1] = sigma
-
-
-@njit(cache=True, fastmath=True)
-def lowrank_adapt(u, hm, g, omega, ell, wt, norms, rank, sigma, s_bar, b0, e, gain, c, eps,
-                  out_estimate):
+def lowrank_adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
     """`LowRankScheme.estimate_then_adapt` in place: the estimate W_hat[b]^T s_bar (into
     out_estimate (3,)), then one step of the adaptive law with the norms |L_i| of the last
-    update. The block is rows b0 .. b0 + len(s_bar). Returns the change of |W|^2."""
-    r = rank
-    m = s_bar.shape[0]
-    us = np.zeros(r)
-    for k in range(r):
-        acc = 0.0
-        for j in range(m):
-            acc += u[k, b0 + j] * s_bar[j]
-        us[k] = acc
-    ss = 0.0
-    for j in range(m):
-        ss += s_bar[j] * s_bar[j]
+    update; |W|^2 (scal[2]) follows. The block is rows b0 .. b0 + len(s_bar)."""
+    u, m, g, omega, ell, wt = st.u, st.m, st.g, st.omega, st.ell, st.wt
+    r = int(st.scal[0])
+    sigma = st.scal[1]
+    nb = s_bar.shape[0]
+    us = np.empty(r)
+    _rows_dot(u, r, b0, b0 + nb, s_bar, us)
+    ss = _dot(s_bar, s_bar)
     d_sq = 0.0
     for i in range(3):
-        w_s = 0.0
-        for j in range(m):
-            w_s += wt[i, b0 + j] * s_bar[j]
+        w_i = wt[i, b0:b0 + nb]
+        w_s = _dot(w_i, s_bar)
         est = w_s
         for k in range(r):
             est += omega[i, k] * us[k]
         out_estimate[i] = est
-        scale = gain * c * sigma / (norms[i] + eps)
+        scale = gain * c * sigma / (st.norms[i] + eps)
         # Omega -= scale (U L) M
         for k in range(r):
             acc = 0.0
             for l in range(r):
-                acc += ell[i, l] * hm[3 + l, k]
+                acc += ell[i, l] * m[l, k]
             omega[i, k] -= scale * acc
         ge = gain * e[i]
-        for j in range(m):
-            wt[i, b0 + j] += ge * s_bar[j]
+        _axpy(ge, s_bar, w_i)
         for k in range(r):
             g[i, k] += ge * us[k]
         d_sq += 2.0 * ge * w_s + ge * ge * ss
-    return d_sq
+    st.scal[2] += d_sq
 
 
-@njit(cache=True, fastmath=True)
-def lowrank_flush_rotate(u, omega, wt, qp, qsq, g, hm, rank, vec, lam, first):
-    """The truncation of `LowRankScheme` after the eigendecomposition M = V diag(lam) V^T
-    (vec (r, r), lam (r,) ascending; columns first.. are kept): flush Omega into W and the
-    dropped directions' part of Q into Q_perp, rotate U to the kept eigenvectors, set
-    M = diag(lam kept), H = V_k^T H, and rebuild G = U W. In place; returns |W|^2. hm must
-    hold the unscaled [H; M] (sigma = 1)."""
-    r = rank
-    h = u.shape[1]
-    k_new = r - first
-    # z = V_d V_d^T H^T: the dropped directions' coordinates of Q, (3, r)
-    z = np.zeros((3, r))
-    for m in range(first):
-        for i in range(3):
-            proj = 0.0
-            for k in range(r):
-                proj += vec[k, m] * hm[i, k]
-            for k in range(r):
-                z[i, k] += proj * vec[k, m]
-    # W += Omega U and Q_perp += z U (one pass over U for the six rows)
-    for k in range(r):
-        o0, o1, o2 = omega[0, k], omega[1, k], omega[2, k]
-        z0, z1, z2 = z[0, k], z[1, k], z[2, k]
-        for j in range(h):
-            ukj = u[k, j]
-            wt[0, j] += o0 * ukj
-            wt[1, j] += o1 * ukj
-            wt[2, j] += o2 * ukj
-            qp[0, j] += z0 * ukj
-            qp[1, j] += z1 * ukj
-            qp[2, j] += z2 * ukj
-    kept = np.ascontiguousarray(vec[:, first:])
-    new = np.dot(np.ascontiguousarray(kept.T), np.ascontiguousarray(u[:r]))  # BLAS
-    h_new = np.zeros((3, k_new))
-    for i in range(3):
-        for m in range(k_new):
-            acc = 0.0
-            for k in range(r):
-                acc += kept[k, m] * hm[i, k]
-            h_new[i, m] = acc
-    u[:, :] = 0.0
-    u[:k_new, :] = new
-    omega[:, :] = 0.0
-    hm[:, :] = 0.0
-    g[:, :] = 0.0
-    for m in range(k_new):
-        hm[3 + m, m] = lam[first + m]
-        hm[0, m], hm[1, m], hm[2, m] = h_new[0, m], h_new[1, m], h_new[2, m]
-        g0 = g1 = g2 = 0.0
-        for j in range(h):
-            umj = u[m, j]
-            g0 += wt[0, j] * umj
-            g1 += wt[1, j] * umj
-            g2 += wt[2, j] * umj
-        g[0, m], g[1, m], g[2, m] = g0, g1, g2
-    w_sq = 0.0
-    for i in range(3):
-        sq = 0.0
-        for j in range(h):
-            w_sq += wt[i, j] * wt[i, j]
-            sq += qp[i, j] * qp[i, j]
-        qsq[i] = sq
-    return w_sq
+@njit(cache=True)
+def lowrank_update_buffers(rows, core, vec, a, w, max_rank, rtol, s, y):
+    """`lowrank_update` on the state of these buffers (`lowrank_views`): the entry point for
+    Python callers, whose call with the arrays costs less than with a NamedTuple."""
+    lowrank_update(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s, y)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
+def lowrank_adapt_buffers(rows, core, vec, a, w, max_rank, rtol, s_bar, b0, e, gain, c, eps,
+                          out_estimate):
+    """`lowrank_adapt` on the state of these buffers (see `lowrank_update_buffers`)."""
+    lowrank_adapt(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s_bar, b0, e, gain, c,
+                  eps, out_estimate)
+
+
+@njit(cache=True)
 def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
     """The stacked Gaussian regressor of `tiltquad.rbf.RBFBank` into out (n,):
     x = (v[idx] - mid) * inv_half, block norms |x_k|^2 appended (xa), then
@@ -391,7 +593,7 @@ def paper_rk4(x, t, h, substeps, u, tau, mass, g, i0, inertia, gdamp, ddamp):
         t += h
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def sigma_mod_step(w, s, e, gain, c, out_estimate):
     """The ANC adaptive law (49), (50) in place: out_estimate = W^T s (3,), then
     W <- W + gain (s e^T - c W) for W (m, 3), s (m,), e (3,)."""

@@ -105,11 +105,8 @@ class Excitation:
     size: int
 
 
-#: Rank of `LowRankScheme`'s factor kept at most after a truncation.
+#: Most rows `LowRankScheme`'s factor keeps.
 MAX_RANK = 20
-#: Rows of headroom above `MAX_RANK`: the factor truncates when its rank reaches
-#: max_rank + headroom (amortises the truncation over this many steps).
-RANK_HEADROOM = 12
 
 #: Relative eigenvalue threshold that defines the excited rank reported by `Excitation`.
 RANK_RTOL = 1e-12
@@ -194,55 +191,55 @@ class DenseScheme:
 
 
 class LowRankScheme:
-    """The estimation-error-based scheme with P = U^T M U of rank r < ``max_rank`` +
-    ``headroom`` (at most ``max_rank`` after a truncation; with a capacity of ``size``, never
-    truncated) and the weights
-    W_hat = W + U^T Omega (see the module docstring). Same interface as `DenseScheme`; exact
-    to round-off while the numerical rank of P stays below ``max_rank``.
+    """The estimation-error-based scheme with P = U^T M U of rank r <= ``max_rank`` and the
+    weights W_hat = W + U^T Omega (see the module docstring). Same interface as
+    `DenseScheme`; exact to round-off while the numerical rank of P stays below ``max_rank``.
 
-    Storage: W, Q, L transposed, (3, h); the small coordinates Omega, G = U W, U L as (3, r).
-    M, H = U Q and Q all decay by a = exp(-delta dt) each step, so they are kept as
-    sigma * (stored) with one scalar sigma (no pass over them for the decay); H and M share
-    one array, rows [H; M], so that both take their rank-one update in one operation.
+    Args:
+        size: h, the regressor's dimension.
+        delta, dt: as `DenseScheme`.
+        max_rank: most rows U keeps; beyond it the weakest direction is dropped whatever its
+            size (``size`` never drops a direction that is not below ``rtol``).
+        rtol: a direction q of M is dropped when |M q| <= rtol tr(M) (an error below
+            round-off for the default 1e-15).
+
+    Storage (`kernel_state`, a `tiltquad._kernels.LowRankState`): W, Q_perp transposed,
+    (3, h); the small coordinates Omega, G = U W, H = U Q, U L as (3, r). M, H and Q_perp
+    all decay by a = exp(-delta dt) each step, so they are kept as sigma * (stored) with one
+    scalar sigma (no pass over them for the decay).
     """
 
     def __init__(
         self, size: int, delta: float, dt: float, *, max_rank: int = MAX_RANK,
-        headroom: int = RANK_HEADROOM, rtol: float = 1e-15,
+        rtol: float = 1e-15,
     ) -> None:
         if not 1 <= max_rank <= size:
             raise ValueError(f"max_rank must be in [1, {size}], got {max_rank}")
-        if headroom < 0 or max_rank + headroom < 2:
-            raise ValueError(f"headroom must be >= 0 with max_rank + headroom >= 2, got "
-                             f"{headroom}")
+        if not 0.0 <= rtol < 1.0:
+            raise ValueError(f"rtol must be in [0, 1), got {rtol}")
         self.size = size
         self.max_rank = max_rank
         self.rtol = rtol
         self._a, self._w = _decay(delta, dt)
-        cap = min(size, max_rank + headroom)
-        self._u = np.zeros((cap, size))
-        self._hm = np.zeros((3 + cap, cap))  # rows [H; M] / sigma
-        self._omega = np.zeros((3, cap))
-        self._g = np.zeros((3, cap))  # (U W)^T
-        self._ell = np.zeros((3, cap))  # (U L)^T
-        self._scal = np.array([0.0, 1.0, 0.0])  # [rank, sigma, |W|^2], shared with kernels
-        self._qp = np.zeros((3, size))  # Q_perp^T / sigma: Q = U^T H + Q_perp
-        self._qsq = np.zeros(3)  # |Q_perp_i|^2 / sigma^2
-        self._wt = np.zeros((3, size))
-        self.leak_norms = np.zeros(3)
+        self._buffers = _kernels.lowrank_buffers(size, max_rank)
+        self._consts = (self._a, self._w, int(max_rank), float(rtol))
+        self._state = _kernels.LowRankState(*_views(*self._buffers), *self._consts)
+
+    @property
+    def kernel_state(self) -> _kernels.LowRankState:
+        """The arrays and constants the ``_kernels.lowrank_*`` kernels work on, in place (for
+        `tiltquad.control`'s fused steps)."""
+        return self._state
+
+    @property
+    def leak_norms(self) -> np.ndarray:
+        """|L_i| of the last update, shape (3,)."""
+        return self._state.norms
 
     @property
     def rank(self) -> int:
         """Current rank r of the factor U."""
-        return int(self._scal[0])
-
-    @property
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """The arrays the kernels work on, in their order: U, [H; M], G, Omega, U L, Q_perp,
-        W, |Q_perp_i|^2, [rank, sigma, |W|^2], |L_i| (for `tiltquad.control`'s fused
-        steps)."""
-        return (self._u, self._hm, self._g, self._omega, self._ell, self._qp, self._wt,
-                self._qsq, self._scal, self.leak_norms)
+        return int(self._state.scal[0])
 
     @property
     def decay(self) -> tuple[float, float]:
@@ -252,22 +249,22 @@ class LowRankScheme:
     @property
     def _m(self) -> np.ndarray:
         """M (r x r), unscaled."""
-        r = self.rank
-        return self._scal[1] * self._hm[3:3 + r, :r]
+        r, st = self.rank, self._state
+        return st.scal[1] * st.m[:r, :r]
 
     def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)
         (formed for the caller: the kernels need only its norms; `advance` does not form
-        it). Truncates first when the factor is full (`_kernels.lowrank_truncate`)."""
+        it)."""
         self.advance(s_f, y)
         return self.leak
 
     def advance(self, s_f: np.ndarray, y: np.ndarray) -> None:
         """`update` without forming L (what a control step does; |L_i| are in
         ``leak_norms``)."""
-        _kernels.lowrank_step(*self.arrays, np.ascontiguousarray(s_f, dtype=float),
-                              np.asarray(y, dtype=float), self._a, self._w, self.max_rank,
-                              self.rtol)
+        _kernels.lowrank_update_buffers(*self._buffers, *self._consts,
+                                        np.ascontiguousarray(s_f, dtype=float),
+                                        np.asarray(y, dtype=float))
 
     def estimate_then_adapt(
         self, s_bar: np.ndarray, e: np.ndarray, gain: float, c: float, eps: float,
@@ -276,35 +273,39 @@ class LowRankScheme:
         """Return W_hat[block]^T s_bar, then take one Euler step of the adaptive law."""
         b0 = 0 if block is None else _block(block, self.size).start
         estimate = np.empty(3)
-        self._scal[2] += _kernels.lowrank_adapt(
-            self._u, self._hm, self._g, self._omega, self._ell, self._wt, self.leak_norms,
-            self.rank, self._scal[1], np.ascontiguousarray(s_bar, dtype=float), b0,
-            np.asarray(e, dtype=float), gain, c, eps, estimate,
-        )
+        _kernels.lowrank_adapt_buffers(*self._buffers, *self._consts,
+                                       np.ascontiguousarray(s_bar, dtype=float), b0,
+                                       np.asarray(e, dtype=float), gain, c, eps, estimate)
         return estimate
 
     @property
     def leak(self) -> np.ndarray:
         """L of the last update, shape (h, 3): sigma (U^T (M~ (G + Omega) - H~) - Q_perp~)."""
-        r, sigma = self.rank, self._scal[1]
-        pw = (self._g[:, :r] + self._omega[:, :r]) @ self._hm[3:3 + r, :r]
-        return (sigma * ((pw - self._hm[:3, :r]) @ self._u[:r] - self._qp)).T
+        r, st = self.rank, self._state
+        sigma = st.scal[1]
+        pw = (st.g[:, :r] + st.omega[:, :r]) @ st.m[:r, :r]
+        return (sigma * ((pw - st.hq[:, :r]) @ st.u[:r] - st.qp)).T
 
     @property
     def weights(self) -> np.ndarray:
         """W_hat, shape (h, 3)."""
-        r = self.rank
-        return (self._wt + self._omega[:, :r] @ self._u[:r]).T
+        r, st = self.rank, self._state
+        return (st.wt + st.omega[:, :r] @ st.u[:r]).T
 
     def weight_norm(self) -> float:
         """Frobenius norm of W_hat, from |W|^2 + 2 <G, Omega> + |Omega|^2 (U orthonormal;
-        |W|^2 is carried along and recomputed at every truncation)."""
-        return _kernels.lowrank_weight_norm(self._g, self._omega, self._scal)
+        |W|^2 is carried along and recomputed whenever a direction is dropped)."""
+        return _kernels.lowrank_weight_norm(self._state)
 
     def dense_p(self) -> np.ndarray:
         """P as an (h, h) array (for tests)."""
-        u = self._u[: self.rank]
+        u = self._state.u[: self.rank]
         return u.T @ self._m @ u
+
+    def orthonormality_error(self) -> float:
+        """max |U U^T - I| over the current rows (for tests)."""
+        u = self._state.u[: self.rank]
+        return float(np.abs(u @ u.T - np.eye(self.rank)).max(initial=0.0))
 
     def excitation(self) -> Excitation:
         """lambda_min, lambda_max and excited rank of P from the r x r core (microseconds)."""
@@ -312,6 +313,15 @@ class LowRankScheme:
         if self.rank < self.size:
             lam = np.concatenate([lam, [0.0]])
         return _excitation(lam, self.size)
+
+
+def _views(rows: np.ndarray, core: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The array fields of `_kernels.LowRankState` as views of its buffers (the layout of
+    `_kernels.lowrank_views`)."""
+    n = core.shape[1]
+    return (rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6], core[n + 6:n + 9],
+            core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6], rows[n + 6:n + 8], vec[0:3],
+            vec[3:6], vec[6:9])
 
 
 def _row_norms(x: np.ndarray) -> np.ndarray:

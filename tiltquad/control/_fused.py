@@ -155,9 +155,9 @@ def _rotational_inputs(eta, eta_dot, out):
 
 
 @njit(cache=True)
-def _scheme_norms(g, omega, scal, leak_norms, out):
-    out[OUT_WNORM] = _kernels.lowrank_weight_norm(g, omega, scal)
-    out[OUT_LNORM] = math.sqrt(leak_norms[0] ** 2 + leak_norms[1] ** 2 + leak_norms[2] ** 2)
+def _scheme_norms(lr, out):
+    out[OUT_WNORM] = _kernels.lowrank_weight_norm(lr)
+    out[OUT_LNORM] = math.sqrt(lr.norms[0] ** 2 + lr.norms[1] ** 2 + lr.norms[2] ** 2)
 
 
 @njit(cache=True)
@@ -224,24 +224,21 @@ def aftnc_rot_post(eta, k, p, mem, out, s1, s1_prev):
 @njit(cache=True)
 def aftnc_rot_step(eta, eta_dot, rp, rv, ra, k, p, dt, mem, out, bank_idx, bank_mid,
                    bank_inv_half, bank_starts, bank_a_t, bank_row_lo, bank_row_hi, bank_b, s1,
-                   s1_prev, fs_x, ftau_x, fa, fb0, fb1, c_s, c_f, s11_mask, s1f, u, hm, g,
-                   omega, ell, qp, wt, qsq, scal, leak_norms, sa, sw, max_rank, rtol, gain, c,
+                   s1_prev, fs_x, ftau_x, fa, fb0, fb1, c_s, c_f, s11_mask, s1f, lr, gain, c,
                    eps, b13):
-    """One rotational AFTNC step with the low-rank scheme: `aftnc_rot_pre`, the scheme's
-    update (28) and adaptive step (30) on S1bar = [0; 0; S13] (rows b13 ...), then
-    `aftnc_rot_post`. Writes ``out``."""
+    """One rotational AFTNC step with the low-rank scheme (lr: its
+    `tiltquad._kernels.LowRankState`): `aftnc_rot_pre`, the scheme's update (28) and adaptive
+    step (30) on S1bar = [0; 0; S13] (rows b13 ...), then `aftnc_rot_post`. Writes ``out``."""
     aftnc_rot_pre(eta, eta_dot, rp, rv, ra, k, p, dt, mem, out, bank_idx, bank_mid,
                   bank_inv_half, bank_starts, bank_a_t, bank_row_lo, bank_row_hi, bank_b, s1,
                   s1_prev, fs_x, ftau_x, fa, fb0, fb1, c_s, c_f, s11_mask, s1f)
-    _kernels.lowrank_step(u, hm, g, omega, ell, qp, wt, qsq, scal, leak_norms, s1f, ftau_x,
-                          sa, sw, max_rank, rtol)
+    _kernels.lowrank_update(lr, s1f, ftau_x)
     m = s1.shape[0] - b13
     est = np.empty(3)
-    scal[2] += _kernels.lowrank_adapt(u, hm, g, omega, ell, wt, leak_norms, int(scal[0]),
-                                      scal[1], s1[b13:b13 + m], b13,
-                                      out[OUT_ERR2:OUT_ERR2 + 3], gain, c, eps, est)
+    _kernels.lowrank_adapt(lr, s1[b13:b13 + m], b13, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, eps,
+                           est)
     out[OUT_EST:OUT_EST + 3] = est
-    _scheme_norms(g, omega, scal, leak_norms, out)
+    _scheme_norms(lr, out)
     aftnc_rot_post(eta, k, p, mem, out, s1, s1_prev)
 
 
@@ -321,22 +318,19 @@ def aftnc_tra_post(k, p, mem, out, mass, grav, s2, s2_prev):
 @njit(cache=True)
 def aftnc_tra_step(xi, xi_dot, eta, rp, rv, ra, k, p, dt, mem, out, net_idx, net_mid,
                    net_inv_half, net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s2,
-                   s2_prev, fs_x, fe_x, ff_x, fa, fb0, fb1, mass, grav, ell, target, u, hm, g,
-                   omega, ell_u, qp, wt, qsq, scal, leak_norms, sa, sw, max_rank, rtol, gain, c,
-                   eps):
-    """One translational AFTNC step with the low-rank scheme: `aftnc_tra_pre`, the scheme's
-    update (46) and adaptive step (48) on S2, then `aftnc_tra_post`. Writes ``out``."""
+                   s2_prev, fs_x, fe_x, ff_x, fa, fb0, fb1, mass, grav, ell, target, lr, gain,
+                   c, eps):
+    """One translational AFTNC step with the low-rank scheme (lr: its
+    `tiltquad._kernels.LowRankState`): `aftnc_tra_pre`, the scheme's update (46) and adaptive
+    step (48) on S2, then `aftnc_tra_post`. Writes ``out``."""
     aftnc_tra_pre(xi, xi_dot, eta, rp, rv, ra, k, p, dt, mem, out, net_idx, net_mid,
                   net_inv_half, net_starts, net_a_t, net_row_lo, net_row_hi, net_b, s2,
                   s2_prev, fs_x, fe_x, ff_x, fa, fb0, fb1, mass, grav, ell, target)
-    _kernels.lowrank_step(u, hm, g, omega, ell_u, qp, wt, qsq, scal, leak_norms, fs_x,
-                          target, sa, sw, max_rank, rtol)
+    _kernels.lowrank_update(lr, fs_x, target)
     est = np.empty(3)
-    scal[2] += _kernels.lowrank_adapt(u, hm, g, omega, ell_u, wt, leak_norms, int(scal[0]),
-                                      scal[1], s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, eps,
-                                      est)
+    _kernels.lowrank_adapt(lr, s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, eps, est)
     out[OUT_EST:OUT_EST + 3] = est
-    _scheme_norms(g, omega, scal, leak_norms, out)
+    _scheme_norms(lr, out)
     aftnc_tra_post(k, p, mem, out, mass, grav, s2, s2_prev)
 
 

@@ -32,8 +32,7 @@ L_EPS = 1e-9
 
 def _scheme_args(scheme: LowRankScheme, gain: float, c: float) -> tuple:
     """The low-rank scheme's part of a fused step's arguments."""
-    a, w = scheme.decay
-    return (*scheme.arrays, a, w, scheme.max_rank, scheme.rtol, gain, c, L_EPS)
+    return (scheme.kernel_state, gain, c, L_EPS)
 
 
 def _dense_norms(scheme, out: np.ndarray) -> None:
