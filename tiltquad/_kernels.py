@@ -15,7 +15,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 
 class LowRankState(NamedTuple):
@@ -77,29 +80,90 @@ WEAKEST_SWEEPS = 2
 MAX_DROPS = 2
 
 
+def _lane_dots(context, builder, arrays, x, n_rows):
+    """LLVM IR of the dot products of ``n_rows`` contiguous float64 arrays with x (same
+    length n): products summed in <4 x double> lanes (lane = j mod 4; one row keeps two
+    vectors, j mod 8, added lane-wise at the end), the four lanes added as
+    (l0 + l2) + (l1 + l3), then the tail j >= 4 floor(n / 4) (or 8) in order. Plain IEEE
+    operations in a fixed order, no fast-math flags: the same bits on every CPU and in every
+    function it is inlined into (on a CPU without AVX the vectors run as pairs)."""
+    n = builder.extract_value(x.shape, 0)
+    vec = ir.VectorType(ir.DoubleType(), 4)
+    vptr = vec.as_pointer()
+    zero = ir.Constant(vec, [0.0] * 4)
+    one = ir.Constant(n.type, 1)
+    n_acc = 2 if n_rows == 1 else 1  # vectors per row (a single row needs two to hide latency)
+    step = 4 * n_acc
+    accs = [[cgutils.alloca_once_value(builder, zero) for _ in range(n_acc)]
+            for _ in range(n_rows)]
+    blocks = builder.udiv(n, ir.Constant(n.type, step))
+
+    def load(ptr, i):
+        return builder.load(builder.bitcast(builder.gep(ptr, [i]), vptr), align=8)
+
+    with cgutils.for_range(builder, blocks) as loop:
+        j0 = builder.mul(loop.index, ir.Constant(n.type, step))
+        for a in range(n_acc):
+            j = builder.add(j0, ir.Constant(n.type, 4 * a))
+            xv = load(x.data, j)
+            for r in range(n_rows):
+                acc = accs[r][a]
+                builder.store(builder.fadd(builder.load(acc),
+                                           builder.fmul(load(arrays[r].data, j), xv)), acc)
+    start = builder.mul(blocks, ir.Constant(n.type, step))
+    totals = []
+    for r in range(n_rows):
+        s = builder.load(accs[r][0])
+        for a in range(1, n_acc):
+            s = builder.fadd(s, builder.load(accs[r][a]))
+        lanes = [builder.extract_element(s, ir.Constant(ir.IntType(32), i)) for i in range(4)]
+        tot = builder.fadd(builder.fadd(lanes[0], lanes[2]), builder.fadd(lanes[1], lanes[3]))
+        totals.append(cgutils.alloca_once_value(builder, tot))
+    with cgutils.for_range_slice(builder, start, n, one, inc=True) as (j, _):
+        xj = builder.load(builder.gep(x.data, [j]))
+        for r in range(n_rows):
+            uj = builder.load(builder.gep(arrays[r].data, [j]))
+            builder.store(builder.fadd(builder.load(totals[r]), builder.fmul(uj, xj)),
+                          totals[r])
+    return [builder.load(t) for t in totals]
+
+
+def _contiguous(*tys):
+    return all(isinstance(t, types.Array) and t.ndim == 1 and t.layout == "C"
+               and t.dtype == types.float64 for t in tys)
+
+
+@intrinsic
+def _vdot1(typingctx, u0, x):
+    """u0 . x for two contiguous float64 1-D arrays of one length (`_lane_dots`)."""
+    if not _contiguous(u0, x):
+        return None
+    sig = types.float64(u0, x)
+    def codegen(context, builder, signature, args):
+        arrs = [context.make_array(t)(context, builder, v) for t, v in zip(signature.args, args)]
+        return _lane_dots(context, builder, arrs[:1], arrs[1], 1)[0]
+    return sig, codegen
+
+
+@intrinsic
+def _vdot4(typingctx, u0, u1, u2, u3, x):
+    """(u0 . x, u1 . x, u2 . x, u3 . x) in one pass over x (`_lane_dots`)."""
+    if not _contiguous(u0, u1, u2, u3, x):
+        return None
+    ret = types.UniTuple(types.float64, 4)
+    sig = ret(u0, u1, u2, u3, x)
+    def codegen(context, builder, signature, args):
+        arrs = [context.make_array(t)(context, builder, v) for t, v in zip(signature.args, args)]
+        vals = _lane_dots(context, builder, arrs[:4], arrs[4], 4)
+        return context.make_tuple(builder, ret, vals)
+    return sig, codegen
+
+
 @njit(cache=True)
 def _dot(x, y):
-    """x . y for two 1-D arrays of one length, summed in a fixed order: eight interleaved
-    partial sums (lanes j mod 8), added pairwise, then the tail. No fastmath: the order is
-    the source's, so the result is the same whichever function this is inlined into."""
-    n = x.shape[0]
-    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
-    j = 0
-    while j + 8 <= n:
-        s0 += x[j] * y[j]
-        s1 += x[j + 1] * y[j + 1]
-        s2 += x[j + 2] * y[j + 2]
-        s3 += x[j + 3] * y[j + 3]
-        s4 += x[j + 4] * y[j + 4]
-        s5 += x[j + 5] * y[j + 5]
-        s6 += x[j + 6] * y[j + 6]
-        s7 += x[j + 7] * y[j + 7]
-        j += 8
-    acc = ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7))
-    while j < n:
-        acc += x[j] * y[j]
-        j += 1
-    return acc
+    """x . y for two contiguous 1-D arrays of one length, in a fixed order (`_lane_dots`):
+    without fastmath LLVM does not vectorise a reduction, so the lanes are explicit."""
+    return _vdot1(x, y)
 
 
 @njit(cache=True)
@@ -111,35 +175,9 @@ def _axpy(alpha, x, y):
 
 @njit(cache=True)
 def _dots4(u0, u1, u2, u3, x, out, k):
-    """out[k + i] = u_i . x for four 1-D arrays u_i of x's length, in one pass over x: two
-    partial sums per row (even and odd j), then added. Four rows share each load of x, which
-    makes the pass about 1.4x faster than four `_dot` calls (the loop is not vectorised:
-    without fastmath LLVM keeps the order of the sums)."""
-    n = x.shape[0]
-    a0 = a1 = b0 = b1 = c0 = c1 = d0 = d1 = 0.0
-    j = 0
-    while j + 2 <= n:
-        x0 = x[j]
-        x1 = x[j + 1]
-        a0 += u0[j] * x0
-        a1 += u0[j + 1] * x1
-        b0 += u1[j] * x0
-        b1 += u1[j + 1] * x1
-        c0 += u2[j] * x0
-        c1 += u2[j + 1] * x1
-        d0 += u3[j] * x0
-        d1 += u3[j + 1] * x1
-        j += 2
-    if j < n:
-        x0 = x[j]
-        a0 += u0[j] * x0
-        b0 += u1[j] * x0
-        c0 += u2[j] * x0
-        d0 += u3[j] * x0
-    out[k] = a0 + a1
-    out[k + 1] = b0 + b1
-    out[k + 2] = c0 + c1
-    out[k + 3] = d0 + d1
+    """out[k + i] = u_i . x for four contiguous 1-D arrays u_i of x's length, in one pass over
+    x (`_lane_dots`: four rows share each load of x)."""
+    out[k], out[k + 1], out[k + 2], out[k + 3] = _vdot4(u0, u1, u2, u3, x)
 
 
 @njit(cache=True)
