@@ -76,13 +76,14 @@ def test_fast_scheme_matches_dense_on_a_real_run(subsystem):
     calls, size = _record_run(500, subsystem)
     assert size == (1536 if subsystem == "rotational" else 125)
     fast, dense = LowRankScheme(size, 100.0, 1e-3), DenseScheme(size, 100.0, 1e-3)
-    worst_l = worst_w = 0.0
+    worst_l = worst_w = worst_orth = 0.0
     truncations = 0
     for call in calls:
         if call[0] == "update":
             before = fast.rank
             lf, ld = fast.update(*call[1:]), dense.update(*call[1:])
             truncations += fast.rank < before
+            worst_orth = max(worst_orth, fast.orthonormality_error())
             scale = max(np.abs(ld).max(), 1e-300)
             worst_l = max(worst_l, np.abs(lf - ld).max() / scale)
         else:
@@ -90,9 +91,10 @@ def test_fast_scheme_matches_dense_on_a_real_run(subsystem):
             np.testing.assert_allclose(ef, ed, rtol=1e-9, atol=1e-12)
             wd = dense.weights
             worst_w = max(worst_w, np.abs(fast.weights - wd).max() / np.abs(wd).max())
-    assert truncations >= 5  # the truncation path is exercised (every >= RANK_HEADROOM steps)
+    assert truncations >= 5  # the drop path is exercised (the rank shrinks: two drops a step)
     assert worst_l < 1e-9, worst_l
     assert worst_w < 1e-9, worst_w
+    assert worst_orth < 1e-12, worst_orth  # U keeps orthonormal rows at every step
     assert fast.weight_norm() == pytest.approx(dense.weight_norm(), rel=1e-9)
     ef, ed = fast.excitation(), dense.excitation()
     assert ef.lambda_max == pytest.approx(ed.lambda_max, rel=1e-9)
@@ -111,3 +113,50 @@ def test_first_step_regularisation_gives_zero_gradient():
     assert np.all(est == 0) and np.all(np.isfinite(scheme.weights))
     np.testing.assert_allclose(scheme.weights[200:], 4e-4, rtol=1e-15)
     assert np.all(scheme.weights[:200] == 0)
+
+
+def test_rank_follows_the_excitation():
+    # Regressors from a 3-dimensional subspace A for 0.1 s, then from another one, B, for
+    # 0.8 s: P has rank 6 while A's part decays (a^k with a = exp(-0.1)), and rank 3 once that
+    # part is below 1e-15 of P (about 350 steps). The factor's rank must follow, and P and L
+    # stay those of the dense oracle.
+    h, delta, dt = 300, 100.0, 1e-3
+    rng = np.random.default_rng(1)
+    basis = np.linalg.qr(rng.normal(size=(h, 6)))[0].T
+    fast, dense = LowRankScheme(h, delta, dt), DenseScheme(h, delta, dt)
+    ranks = []
+    worst_l = 0.0
+    for k in range(900):
+        rows = basis[:3] if k < 100 else basis[3:]
+        s, y = rng.normal(size=3) @ rows, rng.normal(size=3)
+        lf, ld = fast.update(s, y), dense.update(s, y)
+        worst_l = max(worst_l, np.abs(lf - ld).max() / np.abs(ld).max())
+        ranks.append(fast.rank)
+    assert ranks[99] == 3 and ranks[150] == 6 and ranks[-1] == 3, (ranks[99], ranks[150],
+                                                                   ranks[-1])
+    assert max(ranks) == 6
+    assert worst_l < 1e-9, worst_l
+    lam_max = dense.excitation().lambda_max
+    np.testing.assert_allclose(fast.dense_p(), dense.dense_p(), atol=1e-12 * lam_max)
+    assert fast.orthonormality_error() < 1e-12
+
+
+def test_max_rank_keeps_the_strongest_directions():
+    # Six excited directions of different strength, max_rank = 4: the two weakest are
+    # dropped, and P is the dense P's best rank-4 approximation.
+    h, delta, dt = 200, 100.0, 1e-3
+    rng = np.random.default_rng(2)
+    basis = np.linalg.qr(rng.normal(size=(h, 6)))[0].T
+    scales = np.array([1.0, 0.7, 0.5, 0.3, 1e-4, 1e-5])
+    fast, dense = LowRankScheme(h, delta, dt, max_rank=4), DenseScheme(h, delta, dt)
+    for _ in range(300):
+        s = (scales * rng.normal(size=6)) @ basis
+        y = rng.normal(size=3)
+        fast.update(s, y)
+        dense.update(s, y)
+        assert fast.rank <= 4
+    lam, vec = np.linalg.eigh(dense.dense_p())
+    best4 = (vec[:, -4:] * lam[-4:]) @ vec[:, -4:].T  # the dense P's four strongest directions
+    # The dropped part of P is lam[-5] (about 3e-9 of lam_max); the fast P must be the best
+    # rank-4 one far more closely than that (dropping any other direction misses by >= 0.03).
+    np.testing.assert_allclose(fast.dense_p(), best4, atol=1e-3 * lam[-5])

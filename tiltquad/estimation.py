@@ -19,29 +19,28 @@ The adaptive law that uses L, dW_i/dt = Gamma (S_bar e_i - c P^T L_i / |L_i|) of
 (48), is part of the scheme too, so that a scheme can keep the weights in whatever form makes
 it fast.
 
-The hot spot (DESIGN.md): P is h x h with h = 1536 for the rotational subsystem. With
-delta = 100 the weight of a step j old is a^j, so P is numerically of low rank (about 7 with
-the paper's parameters, more than 20 in MuJoCo flights). `LowRankScheme` keeps
-P = U^T M U with orthonormal rows U (r x h) and a small symmetric core M (r x r):
+The hot spot: P is h x h with h = 1536 for the rotational subsystem. With delta = 100 the
+weight of a step j old is a^j, so P is numerically of low rank (about 9 directions above
+1e-15 of its trace with the paper's parameters, up to 27 in MuJoCo flights).
+`LowRankScheme` keeps P = U^T M U with orthonormal rows U (r x h) and a small symmetric core
+M (r x r), and r only as large as P needs:
 
-* A new S_f adds at most one row (Gram-Schmidt, twice).
-* When r reaches the capacity `MAX_RANK` + `RANK_HEADROOM` (32), M is diagonalised and the
-  directions below 1e-15 of its largest eigenvalue are dropped (an error below round-off),
-  keeping at most the `MAX_RANK` (20) strongest. The truncation (an eigendecomposition and a
-  rotation of U, ~0.2 ms) so happens once every `RANK_HEADROOM` steps at most. In MuJoCo
-  flights the numerical rank exceeds 20 and the directions dropped beyond it have eigenvalues
-  of at most ~2e-9 of the largest (median 4e-14); the 20 s flight's metrics are the same to
-  five digits with 12, 16 or 20 kept.
+* A new S_f is split by classical Gram-Schmidt, twice, into U^T c + v; v / |v| becomes a new
+  row (M bordered), unless |v| <= 1e-12 |S_f|.
+* Then the weakest direction q of M (inverse iteration on M + rtol tr(M) I) is dropped while
+  |M q| <= rtol tr(M) (rtol = 1e-15, below round-off), at most two a step, and always when
+  r exceeds `MAX_RANK`: a Householder reflection of the rows of U moves q onto one row, which
+  is removed. Each step so adds one row and drops about one; the rank follows what P needs.
 * Because the P^T L term of the adaptive law lies in the row space of U, the weights are kept
-  as W_hat = W + U^T Omega, with G = U W carried along.
-* Q is kept as U^T H + Q_perp, with H = U Q and Q_perp orthogonal to the rows of U (what a
-  truncation drops from U moves into Q_perp, so Q stays exact). Then
-  |L_i|^2 = |U L_i|^2 + |Q_perp_i|^2 costs O(r), and L itself (h entries) is never formed in
-  flight; `leak` forms it on demand.
+  as W_hat = W + U^T Omega, with G = U W carried along; a dropped row's Omega moves into W.
+* Q is kept as U^T H + Q_perp, with Q_perp orthogonal to the rows of U (what a drop removes
+  from U moves into Q_perp, so Q stays exact). Then |L_i|^2 = |U L_i|^2 + |Q_perp_i|^2 costs
+  O(r), and L itself (h entries) is never formed in flight; `leak` forms it on demand.
 
-A step so costs about four passes over U instead of four h x h products. `DenseScheme` is the
-textbook form (P as an h x h array), the test oracle; both have one interface and agree to
-round-off while the numerical rank stays below `MAX_RANK`.
+A step so costs about six passes over the r rows of U instead of four h x h products (see
+docs/control.md). `DenseScheme` is the textbook form (P as an h x h array), the test oracle;
+both have one interface and agree to round-off while the numerical rank stays below
+`MAX_RANK`.
 """
 
 from __future__ import annotations
