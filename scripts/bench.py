@@ -90,10 +90,15 @@ def _recorded_inputs(steps: int):
 
 
 def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
+    from numba import njit
+
+    from tiltquad import _kernels
+
     calls, size = _recorded_inputs(steps)
     print(f"== rotational estimation scheme, h = {size}, {len(calls)} recorded steps "
           f"(statistics over steps {skip}..: past the start-up transient) ==")
     medians = {}
+    ranks = []
     with threadpool_limits(1):
         for name, cls in (("fast (low-rank)", LowRankScheme), ("dense (oracle)", DenseScheme)):
             scheme = cls(size, 100.0, 1e-3)
@@ -103,11 +108,36 @@ def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
                 scheme.advance(s_f, y)  # as in flight: L itself is not formed
                 scheme.estimate_then_adapt(*adapt_args)
                 times.append(time.perf_counter_ns() - t0)
+                if cls is LowRankScheme:
+                    ranks.append(scheme.rank)
             medians[name] = statistics.median(times[skip:]) / 1e3
             print(f"{name:16s} median {medians[name]:8.1f} us/step   "
                   f"mean {np.mean(times[skip:]) / 1e3:8.1f} us   "
-                  f"p99 {np.percentile(times[skip:], 99) / 1e3:8.1f} us")
-    print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x")
+                  f"p99 {np.percentile(times[skip:], 99) / 1e3:8.1f} us   (called from Python)")
+    print(f"ratio dense / fast: {medians['dense (oracle)'] / medians['fast (low-rank)']:.0f}x; "
+          f"rank of the fast factor: mean {np.mean(ranks[skip:]):.1f}, max {max(ranks[skip:])}")
+
+    # As in flight: the kernels called from compiled code (no Python call per step).
+    @njit
+    def replay(state, s_f, y, s_bar, e, b0, gain, c, eps, k0, k1):
+        est = np.empty(3)
+        for k in range(k0, k1):
+            _kernels.lowrank_update(state, s_f[k], y[k])
+            _kernels.lowrank_adapt(state, s_bar[k], b0, e[k], gain, c, eps, est)
+
+    s_f, y = np.array([cl[0] for cl in calls]), np.array([cl[1] for cl in calls])
+    s_bar, e = np.array([cl[2][0] for cl in calls]), np.array([cl[2][1] for cl in calls])
+    gain, c, eps, block = calls[0][2][2:]
+    means = []
+    for _ in range(5):
+        state = LowRankScheme(size, 100.0, 1e-3).kernel_state
+        replay(state, s_f, y, s_bar, e, block.start, gain, c, eps, 0, skip)
+        t0 = time.perf_counter()
+        replay(state, s_f, y, s_bar, e, block.start, gain, c, eps, skip, len(calls))
+        means.append((time.perf_counter() - t0) / (len(calls) - skip) * 1e6)
+    print(f"fast (low-rank), kernels called from compiled code (as in flight): mean "
+          f"{min(means):.1f} us/step (the least disturbed of 5 replays; median "
+          f"{statistics.median(means):.1f})")
 
 
 def _chunk_timer():
