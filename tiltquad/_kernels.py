@@ -404,11 +404,15 @@ def lowrank_update(st, s, y):
             tr = 0.0
             for k in range(r):
                 tr += m[k, k]
-            if not tr > 0.0:
-                break
             q = np.empty(r)
-            res = _weakest(m, r, st.rtol * tr, np.empty((r, r)), q)
-            if not (forced or res <= st.rtol * tr):
+            if tr > 0.0:
+                res = _weakest(m, r, st.rtol * tr, np.empty((r, r)), q)
+                if not (forced or res <= st.rtol * tr):
+                    break
+            elif forced:  # M = 0 (underflow): any row will do
+                q[:] = 0.0
+                q[r - 1] = 1.0
+            else:
                 break
             _drop(st, r, q, np.empty(r), flush, drops)
             r -= 1

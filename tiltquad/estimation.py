@@ -214,8 +214,8 @@ class LowRankScheme:
     ) -> None:
         if not 1 <= max_rank <= size:
             raise ValueError(f"max_rank must be in [1, {size}], got {max_rank}")
-        if not 0.0 <= rtol < 1.0:
-            raise ValueError(f"rtol must be in [0, 1), got {rtol}")
+        if not 0.0 < rtol < 1.0:
+            raise ValueError(f"rtol must be in (0, 1), got {rtol}")
         self.size = size
         self.max_rank = max_rank
         self.rtol = rtol
