@@ -22,10 +22,24 @@ from numba.extending import intrinsic
 
 
 class LowRankState(NamedTuple):
-    """The arrays and constants of `tiltquad.estimation.LowRankScheme`, passed to the
-    ``lowrank_*`` kernels as one argument (`lowrank_views` makes it). r = scal[0] is the
+    """The state of `tiltquad.estimation.LowRankScheme` as the ``lowrank_*`` kernels take it
+    (one argument): the three buffers of `lowrank_buffers` (rows, core, vec; `LowRankViews`
+    names their parts) and the constants a, w (the decay of P_{k+1} = a P_k + w s s^T),
+    max_rank and rtol (the drop tolerance, relative to tr M)."""
+
+    rows: np.ndarray
+    core: np.ndarray
+    vec: np.ndarray
+    a: float
+    w: float
+    max_rank: int
+    rtol: float
+
+
+class LowRankViews(NamedTuple):
+    """The parts of a `LowRankState`'s buffers, as views (`lowrank_views`). r = scal[0] is the
     current rank, R = max_rank, h the regressor size, n = R + 1: the factor holds up to n rows
-    while a step adds one. All arrays are views of three buffers (`lowrank_buffers`).
+    while a step adds one.
 
     Fields: u (n, h) the orthonormal rows U; m (n, n) the core M / sigma; hq (3, n)
     H = U Q / sigma; g (3, n) G = U W; omega (3, n) Omega of W_hat = W + U^T Omega; ell (3, n)
@@ -65,9 +79,9 @@ def lowrank_buffers(size: int, max_rank: int) -> tuple[np.ndarray, np.ndarray, n
 
 @njit(cache=True)
 def lowrank_views(rows, core, vec, a, w, max_rank, rtol):
-    """The `LowRankState` of the buffers of `lowrank_buffers` (views, no copy)."""
+    """The `LowRankViews` of the buffers of `lowrank_buffers` (no copy)."""
     n = core.shape[1]
-    return LowRankState(rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6],
+    return LowRankViews(rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6],
                         core[n + 6:n + 9], core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6],
                         rows[n + 6:n + 8], vec[0:3], vec[3:6], vec[6:9], a, w, max_rank, rtol)
 
@@ -211,7 +225,7 @@ def _rows_axpy(u, r, c, scale, v):
 
 
 @njit(cache=True)
-def lowrank_rescale(st):
+def _rescale(st):
     """Fold the decay scalar sigma = scal[1] into the stored M, H and Q_perp (sigma <- 1)."""
     sigma = st.scal[1]
     n = int(st.scal[0])
@@ -334,9 +348,9 @@ def _drop(st, n, q, p, flush, slot):
 
 
 @njit(cache=True)
-def lowrank_update(st, s, y):
-    """One step of P = U^T M U (rank r) and Q for `LowRankScheme.update`, in place, and the
-    norms |L_i| of L = P W_hat - Q into st.norms.
+def _update(st, s, y):
+    """One step of P = U^T M U (rank r) and Q for `LowRankScheme.update`, in place on the
+    `LowRankViews` st, and the norms |L_i| of L = P W_hat - Q into st.norms.
 
     s (h,) is split by classical Gram-Schmidt, twice, into U^T c + v; v / |v| becomes row r
     of U (bordering M and H), or, when |v| <= 1e-12 |s|, joins Q_perp. Then up to
@@ -347,7 +361,7 @@ def lowrank_update(st, s, y):
     (h entries) is never formed."""
     u, m, hq, g, omega, qp, wt = st.u, st.m, st.hq, st.g, st.omega, st.qp, st.wt
     if st.scal[1] < 1e-100:
-        lowrank_rescale(st)
+        _rescale(st)
     r = int(st.scal[0])
     h = u.shape[1]
     sigma = st.scal[1] * st.a
@@ -460,7 +474,7 @@ def lowrank_update(st, s, y):
 
 
 @njit(cache=True)
-def lowrank_weight_norm(st):
+def _weight_norm(st):
     """Frobenius norm of W_hat = W + U^T Omega from |W|^2 + 2 <G, Omega> + |Omega|^2 (U has
     orthonormal rows; |W|^2 = scal[2] is carried along)."""
     r = int(st.scal[0])
@@ -472,10 +486,11 @@ def lowrank_weight_norm(st):
 
 
 @njit(cache=True)
-def lowrank_adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
-    """`LowRankScheme.estimate_then_adapt` in place: the estimate W_hat[b]^T s_bar (into
-    out_estimate (3,)), then one step of the adaptive law with the norms |L_i| of the last
-    update; |W|^2 (scal[2]) follows. The block is rows b0 .. b0 + len(s_bar)."""
+def _adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
+    """`LowRankScheme.estimate_then_adapt` in place on the `LowRankViews` st: the estimate
+    W_hat[b]^T s_bar (into out_estimate (3,)), then one step of the adaptive law with the
+    norms |L_i| of the last update; |W|^2 (scal[2]) follows. The block is rows
+    b0 .. b0 + len(s_bar)."""
     u, m, g, omega, ell, wt = st.u, st.m, st.g, st.omega, st.ell, st.wt
     r = int(st.scal[0])
     sigma = st.scal[1]
@@ -507,18 +522,49 @@ def lowrank_adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
 
 
 @njit(cache=True)
+def _views_of(st):
+    return lowrank_views(st.rows, st.core, st.vec, st.a, st.w, st.max_rank, st.rtol)
+
+
+@njit(cache=True)
+def lowrank_update(st, s, y):
+    """`LowRankScheme.update` on the `LowRankState` st: P and Q advance with s (h,) and
+    y (3,), |L_i| into the norms (`_update`)."""
+    _update(_views_of(st), s, y)
+
+
+@njit(cache=True)
+def lowrank_adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
+    """`LowRankScheme.estimate_then_adapt` on the `LowRankState` st (`_adapt`)."""
+    _adapt(_views_of(st), s_bar, b0, e, gain, c, eps, out_estimate)
+
+
+@njit(cache=True)
+def lowrank_weight_norm(st):
+    """|W_hat| (Frobenius) of the `LowRankState` st (`_weight_norm`)."""
+    return _weight_norm(_views_of(st))
+
+
+@njit(cache=True)
+def lowrank_leak_norm(st):
+    """|L| (Frobenius) of the last update of the `LowRankState` st."""
+    norms = _views_of(st).norms
+    return math.sqrt(norms[0] ** 2 + norms[1] ** 2 + norms[2] ** 2)
+
+
+@njit(cache=True)
 def lowrank_update_buffers(rows, core, vec, a, w, max_rank, rtol, s, y):
-    """`lowrank_update` on the state of these buffers (`lowrank_views`): the entry point for
-    Python callers, whose call with the arrays costs less than with a NamedTuple."""
-    lowrank_update(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s, y)
+    """`lowrank_update` with the state's parts as arguments: the entry point for Python
+    callers (numba unpacks a NamedTuple argument more slowly than its arrays)."""
+    _update(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s, y)
 
 
 @njit(cache=True)
 def lowrank_adapt_buffers(rows, core, vec, a, w, max_rank, rtol, s_bar, b0, e, gain, c, eps,
                           out_estimate):
-    """`lowrank_adapt` on the state of these buffers (see `lowrank_update_buffers`)."""
-    lowrank_adapt(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s_bar, b0, e, gain, c,
-                  eps, out_estimate)
+    """`lowrank_adapt` with the state's parts as arguments (see `lowrank_update_buffers`)."""
+    _adapt(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s_bar, b0, e, gain, c, eps,
+           out_estimate)
 
 
 @njit(cache=True)

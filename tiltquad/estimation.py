@@ -202,7 +202,8 @@ class LowRankScheme:
         rtol: a direction q of M is dropped when |M q| <= rtol tr(M) (an error below
             round-off for the default 1e-15).
 
-    Storage (`kernel_state`, a `tiltquad._kernels.LowRankState`): W, Q_perp transposed,
+    Storage (`kernel_state`, a `tiltquad._kernels.LowRankState` of three buffers, whose parts
+    `tiltquad._kernels.LowRankViews` names): W, Q_perp transposed,
     (3, h); the small coordinates Omega, G = U W, H = U Q, U L as (3, r). M, H and Q_perp
     all decay by a = exp(-delta dt) each step, so they are kept as sigma * (stored) with one
     scalar sigma (no pass over them for the decay).
@@ -222,7 +223,8 @@ class LowRankScheme:
         self._a, self._w = _decay(delta, dt)
         self._buffers = _kernels.lowrank_buffers(size, max_rank)
         self._consts = (self._a, self._w, int(max_rank), float(rtol))
-        self._state = _kernels.LowRankState(*_views(*self._buffers), *self._consts)
+        self._state = _kernels.LowRankState(*self._buffers, *self._consts)
+        self._v = _kernels.LowRankViews(*_views(*self._buffers), *self._consts)
 
     @property
     def kernel_state(self) -> _kernels.LowRankState:
@@ -233,12 +235,12 @@ class LowRankScheme:
     @property
     def leak_norms(self) -> np.ndarray:
         """|L_i| of the last update, shape (3,)."""
-        return self._state.norms
+        return self._v.norms
 
     @property
     def rank(self) -> int:
         """Current rank r of the factor U."""
-        return int(self._state.scal[0])
+        return int(self._v.scal[0])
 
     @property
     def decay(self) -> tuple[float, float]:
@@ -248,7 +250,7 @@ class LowRankScheme:
     @property
     def _m(self) -> np.ndarray:
         """M (r x r), unscaled."""
-        r, st = self.rank, self._state
+        r, st = self.rank, self._v
         return st.scal[1] * st.m[:r, :r]
 
     def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -280,7 +282,7 @@ class LowRankScheme:
     @property
     def leak(self) -> np.ndarray:
         """L of the last update, shape (h, 3): sigma (U^T (M~ (G + Omega) - H~) - Q_perp~)."""
-        r, st = self.rank, self._state
+        r, st = self.rank, self._v
         sigma = st.scal[1]
         pw = (st.g[:, :r] + st.omega[:, :r]) @ st.m[:r, :r]
         return (sigma * ((pw - st.hq[:, :r]) @ st.u[:r] - st.qp)).T
@@ -288,22 +290,22 @@ class LowRankScheme:
     @property
     def weights(self) -> np.ndarray:
         """W_hat, shape (h, 3)."""
-        r, st = self.rank, self._state
+        r, st = self.rank, self._v
         return (st.wt + st.omega[:, :r] @ st.u[:r]).T
 
     def weight_norm(self) -> float:
         """Frobenius norm of W_hat, from |W|^2 + 2 <G, Omega> + |Omega|^2 (U orthonormal;
         |W|^2 is carried along and recomputed whenever a direction is dropped)."""
-        return _kernels.lowrank_weight_norm(self._state)
+        return _kernels.lowrank_weight_norm(self.kernel_state)
 
     def dense_p(self) -> np.ndarray:
         """P as an (h, h) array (for tests)."""
-        u = self._state.u[: self.rank]
+        u = self._v.u[: self.rank]
         return u.T @ self._m @ u
 
     def orthonormality_error(self) -> float:
         """max |U U^T - I| over the current rows (for tests)."""
-        u = self._state.u[: self.rank]
+        u = self._v.u[: self.rank]
         return float(np.abs(u @ u.T - np.eye(self.rank)).max(initial=0.0))
 
     def excitation(self) -> Excitation:
@@ -315,7 +317,7 @@ class LowRankScheme:
 
 
 def _views(rows: np.ndarray, core: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The array fields of `_kernels.LowRankState` as views of its buffers (the layout of
+    """The array fields of `_kernels.LowRankViews` as views of its buffers (the layout of
     `_kernels.lowrank_views`)."""
     n = core.shape[1]
     return (rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6], core[n + 6:n + 9],

@@ -157,7 +157,7 @@ def _rotational_inputs(eta, eta_dot, out):
 @njit(cache=True)
 def _scheme_norms(lr, out):
     out[OUT_WNORM] = _kernels.lowrank_weight_norm(lr)
-    out[OUT_LNORM] = math.sqrt(lr.norms[0] ** 2 + lr.norms[1] ** 2 + lr.norms[2] ** 2)
+    out[OUT_LNORM] = _kernels.lowrank_leak_norm(lr)
 
 
 @njit(cache=True)
