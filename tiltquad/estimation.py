@@ -9,9 +9,9 @@ Discretisation (control period dt, held over each step):
 * Filters l x_dot = -x + u are advanced exactly for an input that is linear between samples
   (first-order hold). With l = 10 dt a zero-order hold would make the filtered derivative
   (S - S_f)/l wrong by about dt/l = 10 %; the first-order hold is exact to O(dt^2).
-* The regularisation of P^T L / |L| (docs/equations.md, Open point 5): L(0) = 0 makes it 0/0
-  on the first step; it is computed as P^T L_i / (|L_i| + eps), which is 0 there and differs
-  from the paper's by a relative eps/|L_i| elsewhere (eps = 1e-9 in the controllers).
+* The regularisation of P^T L / |L| (Open point 5): L(0) = 0 makes it 0/0 on the first step;
+  it is computed as P^T L_i / (|L_i| + eps), which is 0 there and differs from the paper's
+  by a relative eps/|L_i| elsewhere (eps = 1e-9 in the controllers).
 * P and Q are advanced exactly for S_f held over the step:
   P_{k+1} = a P_k + w s s^T, Q_{k+1} = a Q_k + w s y^T, a = exp(-delta dt), w = (1 - a)/delta.
 
@@ -19,84 +19,38 @@ The adaptive law that uses L, dW_i/dt = Gamma (S_bar e_i - c P^T L_i / |L_i|) of
 (48), is part of the scheme too, so that a scheme can keep the weights in whatever form makes
 it fast.
 
-The low-rank form (docs/control.md, "The estimation scheme and the hot spot", has its
-measurements): P is h x h with h = 1536 for the rotational subsystem. With delta = 100 the
-weight of a step j old is a^j, so P is numerically of low rank. `LowRankScheme` keeps
-P = U^T M U with orthonormal rows U (r x h) and a small symmetric core M (r x r):
+The hot spot: P is h x h with h = 1536 for the rotational subsystem. With delta = 100 the
+weight of a step j old is a^j, so P is numerically of low rank (about 9 directions above
+1e-15 of its trace with the paper's parameters, up to 27 in MuJoCo flights).
+`LowRankScheme` keeps P = U^T M U with orthonormal rows U (r x h) and a small symmetric core
+M (r x r), and r only as large as P needs:
 
-* A new S_f adds at most one row (Gram-Schmidt, twice).
-* When r reaches the capacity `MAX_RANK` + `RANK_HEADROOM` (32), M is diagonalised and the
-  directions below 1e-15 of its largest eigenvalue are dropped (an error below round-off),
-  keeping at most the `MAX_RANK` (20) strongest. The truncation (an eigendecomposition and a
-  rotation of U) so happens once every `RANK_HEADROOM` steps at most. Where the numerical rank
-  exceeds `MAX_RANK`, the weakest directions beyond it are dropped.
+* A new S_f is split by classical Gram-Schmidt, twice, into U^T c + v; v / |v| becomes a new
+  row (M bordered), unless |v| <= 1e-12 |S_f|.
+* Then the weakest direction q of M (inverse iteration on M + rtol tr(M) I) is dropped while
+  |M q| <= rtol tr(M) (rtol = 1e-15, below round-off), at most two a step, and always when
+  r exceeds `MAX_RANK`: a Householder reflection of the rows of U moves q onto one row, which
+  is removed. Each step so adds one row and drops about one; the rank follows what P needs.
 * Because the P^T L term of the adaptive law lies in the row space of U, the weights are kept
-  as W_hat = W + U^T Omega, with G = U W carried along.
-* Q is kept as U^T H + Q_perp, with H = U Q and Q_perp orthogonal to the rows of U (what a
-  truncation drops from U moves into Q_perp, so Q stays exact). Then
-  |L_i|^2 = |U L_i|^2 + |Q_perp_i|^2 costs O(r), and L itself (h entries) is never formed in
-  flight; `leak` forms it on demand.
+  as W_hat = W + U^T Omega, with G = U W carried along; a dropped row's Omega moves into W.
+* Q is kept as U^T H + Q_perp, with Q_perp orthogonal to the rows of U (what a drop removes
+  from U moves into Q_perp, so Q stays exact). Then |L_i|^2 = |U L_i|^2 + |Q_perp_i|^2 costs
+  O(r), and L itself (h entries) is never formed in flight; `leak` forms it on demand.
 
-A step so costs about four passes over U instead of four h x h products. `DenseScheme` is the
-textbook form (P as an h x h array), the test oracle; both have one interface and agree to
-round-off while the numerical rank stays below `MAX_RANK`.
+A step so costs about six passes over the r rows of U instead of four h x h products (see
+docs/control.md). `DenseScheme` is the textbook form (P as an h x h array), the test oracle;
+both have one interface and agree to round-off while the numerical rank stays below
+`MAX_RANK`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from . import _kernels
-
-
-class LowRankState(NamedTuple):
-    """A `LowRankScheme` as compiled code reads and writes it (its arrays, live): U, [H; M],
-    G, Omega, U L, Q_perp, W, |Q_perp_i|^2, [rank, sigma, |W|^2], |L_i| (see the class), the
-    decay (a, w) of P_{k+1} = a P_k + w s s^T, the rank kept by a truncation and its
-    tolerance."""
-
-    u: np.ndarray
-    hm: np.ndarray
-    g: np.ndarray
-    omega: np.ndarray
-    ell: np.ndarray
-    qp: np.ndarray
-    wt: np.ndarray
-    qsq: np.ndarray
-    scal: np.ndarray
-    leak_norms: np.ndarray
-    a: float
-    w: float
-    max_rank: int
-    rtol: float
-
-
-@njit(cache=True)
-def lowrank_step(sc, s, y):
-    """`LowRankScheme.advance`: P and Q advanced with s (h,) and y (3,) held over the step
-    (|L_i| into ``leak_norms``)."""
-    _kernels.lowrank_step(sc.u, sc.hm, sc.g, sc.omega, sc.ell, sc.qp, sc.wt, sc.qsq, sc.scal,
-                          sc.leak_norms, s, y, sc.a, sc.w, sc.max_rank, sc.rtol)
-
-
-@njit(cache=True)
-def lowrank_adapt(sc, s_bar, b0, e, gain, c, eps, out_estimate):
-    """`LowRankScheme.estimate_then_adapt`: the estimate W_hat[b0:]^T s_bar into
-    out_estimate (3,), then one step of the adaptive law (gain = Gamma dt)."""
-    sc.scal[2] += _kernels.lowrank_adapt(sc.u, sc.hm, sc.g, sc.omega, sc.ell, sc.wt,
-                                         sc.leak_norms, int(sc.scal[0]), sc.scal[1], s_bar, b0,
-                                         e, gain, c, eps, out_estimate)
-
-
-@njit(cache=True)
-def lowrank_weight_norm(sc):
-    """Frobenius norm of W_hat (`LowRankScheme.weight_norm`)."""
-    return _kernels.lowrank_weight_norm(sc.g, sc.omega, sc.scal)
 
 
 class FirstOrderFilter:
@@ -150,11 +104,8 @@ class Excitation:
     size: int
 
 
-#: Rank of `LowRankScheme`'s factor kept at most after a truncation.
+#: Most rows `LowRankScheme`'s factor keeps.
 MAX_RANK = 20
-#: Rows of headroom above `MAX_RANK`: the factor truncates when its rank reaches
-#: max_rank + headroom (amortises the truncation over this many steps).
-RANK_HEADROOM = 12
 
 #: Relative eigenvalue threshold that defines the excited rank reported by `Excitation`.
 RANK_RTOL = 1e-12
@@ -174,8 +125,8 @@ def _block(block: slice | None, size: int) -> slice:
 
 
 class DenseScheme:
-    """The estimation-error-based scheme with P stored as a dense h x h array (the test
-    oracle: O(h^2) a step). See `EstimationErrorScheme` for the interface.
+    """The estimation-error-based scheme with P stored as a dense h x h array (test oracle;
+    about 3 ms a step for h = 1536). See `EstimationErrorScheme` for the interface.
 
     W_hat, Q and L are stored transposed, (3, h), so that each column is contiguous.
     """
@@ -239,62 +190,57 @@ class DenseScheme:
 
 
 class LowRankScheme:
-    """The estimation-error-based scheme with P = U^T M U of rank r < ``max_rank`` +
-    ``headroom`` (at most ``max_rank`` after a truncation; with a capacity of ``size``, never
-    truncated) and the weights
-    W_hat = W + U^T Omega (see the module docstring). Same interface as `DenseScheme`; exact
-    to round-off while the numerical rank of P stays below ``max_rank``.
+    """The estimation-error-based scheme with P = U^T M U of rank r <= ``max_rank`` and the
+    weights W_hat = W + U^T Omega (see the module docstring). Same interface as
+    `DenseScheme`; exact to round-off while the numerical rank of P stays below ``max_rank``.
 
-    Storage: W, Q, L transposed, (3, h); the small coordinates Omega, G = U W, U L as (3, r).
-    M, H = U Q and Q all decay by a = exp(-delta dt) each step, so they are kept as
-    sigma * (stored) with one scalar sigma (no pass over them for the decay); H and M share
-    one array, rows [H; M], so that both take their rank-one update in one operation.
+    Args:
+        size: h, the regressor's dimension.
+        delta, dt: as `DenseScheme`.
+        max_rank: most rows U keeps; beyond it the weakest direction is dropped whatever its
+            size (``size`` never drops a direction that is not below ``rtol``).
+        rtol: a direction q of M is dropped when |M q| <= rtol tr(M) (an error below
+            round-off for the default 1e-15).
+
+    Storage (`kernel_state`, a `tiltquad._kernels.LowRankState` of three buffers, whose parts
+    `tiltquad._kernels.LowRankViews` names): W, Q_perp transposed,
+    (3, h); the small coordinates Omega, G = U W, H = U Q, U L as (3, r). M, H and Q_perp
+    all decay by a = exp(-delta dt) each step, so they are kept as sigma * (stored) with one
+    scalar sigma (no pass over them for the decay).
     """
 
     def __init__(
         self, size: int, delta: float, dt: float, *, max_rank: int = MAX_RANK,
-        headroom: int = RANK_HEADROOM, rtol: float = 1e-15,
+        rtol: float = 1e-15,
     ) -> None:
         if not 1 <= max_rank <= size:
             raise ValueError(f"max_rank must be in [1, {size}], got {max_rank}")
-        if headroom < 0 or max_rank + headroom < 2:
-            raise ValueError(f"headroom must be >= 0 with max_rank + headroom >= 2, got "
-                             f"{headroom}")
+        if not 0.0 < rtol < 1.0:
+            raise ValueError(f"rtol must be in (0, 1), got {rtol}")
         self.size = size
         self.max_rank = max_rank
         self.rtol = rtol
         self._a, self._w = _decay(delta, dt)
-        cap = min(size, max_rank + headroom)
-        self._u = np.zeros((cap, size))
-        self._hm = np.zeros((3 + cap, cap))  # rows [H; M] / sigma
-        self._omega = np.zeros((3, cap))
-        self._g = np.zeros((3, cap))  # (U W)^T
-        self._ell = np.zeros((3, cap))  # (U L)^T
-        self._scal = np.array([0.0, 1.0, 0.0])  # [rank, sigma, |W|^2], shared with kernels
-        self._qp = np.zeros((3, size))  # Q_perp^T / sigma: Q = U^T H + Q_perp
-        self._qsq = np.zeros(3)  # |Q_perp_i|^2 / sigma^2
-        self._wt = np.zeros((3, size))
-        self.leak_norms = np.zeros(3)
+        self._buffers = _kernels.lowrank_buffers(size, max_rank)
+        self._consts = (self._a, self._w, int(max_rank), float(rtol))
+        self._state = _kernels.LowRankState(*self._buffers, *self._consts)
+        self._v = _kernels.LowRankViews(*_views(*self._buffers), *self._consts)
+
+    @property
+    def kernel_state(self) -> _kernels.LowRankState:
+        """The arrays and constants the ``_kernels.lowrank_*`` kernels work on, in place (for
+        `tiltquad.control`'s fused steps)."""
+        return self._state
+
+    @property
+    def leak_norms(self) -> np.ndarray:
+        """|L_i| of the last update, shape (3,)."""
+        return self._v.norms
 
     @property
     def rank(self) -> int:
         """Current rank r of the factor U."""
-        return int(self._scal[0])
-
-    @property
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """The arrays the kernels work on, in their order: U, [H; M], G, Omega, U L, Q_perp,
-        W, |Q_perp_i|^2, [rank, sigma, |W|^2], |L_i| (for `tiltquad.control`'s fused
-        steps)."""
-        return (self._u, self._hm, self._g, self._omega, self._ell, self._qp, self._wt,
-                self._qsq, self._scal, self.leak_norms)
-
-    @property
-    def state(self) -> LowRankState:
-        """The `LowRankState` of this scheme (views of its arrays)."""
-        return LowRankState(self._u, self._hm, self._g, self._omega, self._ell, self._qp,
-                            self._wt, self._qsq, self._scal, self.leak_norms, self._a,
-                            self._w, self.max_rank, self.rtol)
+        return int(self._v.scal[0])
 
     @property
     def decay(self) -> tuple[float, float]:
@@ -304,22 +250,22 @@ class LowRankScheme:
     @property
     def _m(self) -> np.ndarray:
         """M (r x r), unscaled."""
-        r = self.rank
-        return self._scal[1] * self._hm[3:3 + r, :r]
+        r, st = self.rank, self._v
+        return st.scal[1] * st.m[:r, :r]
 
     def update(self, s_f: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Advance P and Q with s_f (h,) and y (3,) held over the step; returns L (h, 3)
         (formed for the caller: the kernels need only its norms; `advance` does not form
-        it). Truncates first when the factor is full (`_kernels.lowrank_truncate`)."""
+        it)."""
         self.advance(s_f, y)
         return self.leak
 
     def advance(self, s_f: np.ndarray, y: np.ndarray) -> None:
         """`update` without forming L (what a control step does; |L_i| are in
         ``leak_norms``)."""
-        _kernels.lowrank_step(*self.arrays, np.ascontiguousarray(s_f, dtype=float),
-                              np.asarray(y, dtype=float), self._a, self._w, self.max_rank,
-                              self.rtol)
+        _kernels.lowrank_update_buffers(*self._buffers, *self._consts,
+                                        np.ascontiguousarray(s_f, dtype=float),
+                                        np.asarray(y, dtype=float))
 
     def estimate_then_adapt(
         self, s_bar: np.ndarray, e: np.ndarray, gain: float, c: float, eps: float,
@@ -328,35 +274,39 @@ class LowRankScheme:
         """Return W_hat[block]^T s_bar, then take one Euler step of the adaptive law."""
         b0 = 0 if block is None else _block(block, self.size).start
         estimate = np.empty(3)
-        self._scal[2] += _kernels.lowrank_adapt(
-            self._u, self._hm, self._g, self._omega, self._ell, self._wt, self.leak_norms,
-            self.rank, self._scal[1], np.ascontiguousarray(s_bar, dtype=float), b0,
-            np.asarray(e, dtype=float), gain, c, eps, estimate,
-        )
+        _kernels.lowrank_adapt_buffers(*self._buffers, *self._consts,
+                                       np.ascontiguousarray(s_bar, dtype=float), b0,
+                                       np.asarray(e, dtype=float), gain, c, eps, estimate)
         return estimate
 
     @property
     def leak(self) -> np.ndarray:
         """L of the last update, shape (h, 3): sigma (U^T (M~ (G + Omega) - H~) - Q_perp~)."""
-        r, sigma = self.rank, self._scal[1]
-        pw = (self._g[:, :r] + self._omega[:, :r]) @ self._hm[3:3 + r, :r]
-        return (sigma * ((pw - self._hm[:3, :r]) @ self._u[:r] - self._qp)).T
+        r, st = self.rank, self._v
+        sigma = st.scal[1]
+        pw = (st.g[:, :r] + st.omega[:, :r]) @ st.m[:r, :r]
+        return (sigma * ((pw - st.hq[:, :r]) @ st.u[:r] - st.qp)).T
 
     @property
     def weights(self) -> np.ndarray:
         """W_hat, shape (h, 3)."""
-        r = self.rank
-        return (self._wt + self._omega[:, :r] @ self._u[:r]).T
+        r, st = self.rank, self._v
+        return (st.wt + st.omega[:, :r] @ st.u[:r]).T
 
     def weight_norm(self) -> float:
         """Frobenius norm of W_hat, from |W|^2 + 2 <G, Omega> + |Omega|^2 (U orthonormal;
-        |W|^2 is carried along and recomputed at every truncation)."""
-        return _kernels.lowrank_weight_norm(self._g, self._omega, self._scal)
+        |W|^2 is carried along and recomputed whenever a direction is dropped)."""
+        return _kernels.lowrank_weight_norm(self.kernel_state)
 
     def dense_p(self) -> np.ndarray:
         """P as an (h, h) array (for tests)."""
-        u = self._u[: self.rank]
+        u = self._v.u[: self.rank]
         return u.T @ self._m @ u
+
+    def orthonormality_error(self) -> float:
+        """max |U U^T - I| over the current rows (for tests)."""
+        u = self._v.u[: self.rank]
+        return float(np.abs(u @ u.T - np.eye(self.rank)).max(initial=0.0))
 
     def excitation(self) -> Excitation:
         """lambda_min, lambda_max and excited rank of P from the r x r core (microseconds)."""
@@ -364,6 +314,15 @@ class LowRankScheme:
         if self.rank < self.size:
             lam = np.concatenate([lam, [0.0]])
         return _excitation(lam, self.size)
+
+
+def _views(rows: np.ndarray, core: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The array fields of `_kernels.LowRankViews` as views of its buffers (the layout of
+    `_kernels.lowrank_views`)."""
+    n = core.shape[1]
+    return (rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6], core[n + 6:n + 9],
+            core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6], rows[n + 6:n + 8], vec[0:3],
+            vec[3:6], vec[6:9])
 
 
 def _row_norms(x: np.ndarray) -> np.ndarray:

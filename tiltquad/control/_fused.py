@@ -37,7 +37,13 @@ from numba import njit
 from numba.extending import overload
 
 from .. import _kernels, frames
-from ..estimation import LowRankState, lowrank_adapt, lowrank_step, lowrank_weight_norm
+from .._kernels import (
+    LowRankState,
+    lowrank_adapt,
+    lowrank_leak_norm,
+    lowrank_update,
+    lowrank_weight_norm,
+)
 from ..rbf import RbfKernel, rbf_bank
 from .common import SIG_FLOOR
 
@@ -269,8 +275,7 @@ def _frobenius(w):
 @njit(cache=True)
 def _scheme_norms(scheme, out):
     out[OUT_WNORM] = lowrank_weight_norm(scheme)
-    n = scheme.leak_norms
-    out[OUT_LNORM] = math.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+    out[OUT_LNORM] = lowrank_leak_norm(scheme)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,7 +338,7 @@ def aftnc_rot_step(st, eta, eta_dot, rp, rv, ra):
     `aftnc_rot_post`. Writes ``out``."""
     pre, sc, ad = st.pre, st.scheme, st.adapt
     aftnc_rot_pre(pre, eta, eta_dot, rp, rv, ra)
-    lowrank_step(sc, pre.s1f, pre.ftau_x)
+    lowrank_update(sc, pre.s1f, pre.ftau_x)
     out = pre.core.out
     m = pre.s1.shape[0] - ad.b0
     est = np.empty(3)
@@ -425,7 +430,7 @@ def aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     update (46) and adaptive step (48) on S2, then `aftnc_tra_post`. Writes ``out``."""
     pre, sc, ad = st.pre, st.scheme, st.adapt
     aftnc_tra_pre(pre, xi, xi_dot, eta, rp, rv, ra)
-    lowrank_step(sc, pre.fs_x, pre.target)
+    lowrank_update(sc, pre.fs_x, pre.target)
     out = pre.core.out
     est = np.empty(3)
     lowrank_adapt(sc, pre.s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain, ad.c, ad.eps, est)

@@ -98,7 +98,7 @@ class RotationalAFTNC(_Subsystem):
         self.kernel = None
         if isinstance(self.scheme, LowRankScheme):
             self.kernel = _fused.AftncRot(
-                self.pre_kernel, self.scheme.state,
+                self.pre_kernel, self.scheme.kernel_state,
                 _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, self._s13.start))
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
@@ -181,7 +181,7 @@ class TranslationalAFTNC(_Subsystem):
             self._target)
         self.kernel = None
         if isinstance(self.scheme, LowRankScheme):
-            self.kernel = _fused.AftncTra(self.pre_kernel, self.scheme.state,
+            self.kernel = _fused.AftncTra(self.pre_kernel, self.scheme.kernel_state,
                                           _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, 0))
 
     def update(
