@@ -128,3 +128,8 @@ def test_nearest_neighbour_of_a_duplicate_point_is_zero():
 
     points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 3.0]])
     np.testing.assert_allclose(nearest_neighbour_distances(points), [0.0, 1.0, 0.0, 3.0])
+    # A lattice: every point has several nearest neighbours at the same distance (ties).
+    axes = np.meshgrid(np.linspace(-1, 1, 9), np.linspace(-1, 1, 5), np.linspace(-1, 1, 3))
+    lattice = np.stack(axes, axis=-1).reshape(-1, 3)
+    np.testing.assert_allclose(nearest_neighbour_distances(lattice), np.full(135, 0.25),
+                               rtol=1e-15)

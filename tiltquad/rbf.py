@@ -84,36 +84,50 @@ def scrambled_halton(n: int, d: int, seed: int | np.random.Generator | None = 0)
                      for base, p in zip(_first_primes(d), perms)]).T.reshape(n, d)
 
 
+def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a_k - b_k|^2 for paired rows of a and b (shape (K, d) each), shape (K,), summed in the
+    order of scipy's cKDTree: four running sums over the coordinates i, i + 4, i + 8, ...
+    (i = 0..3) of the first d - d mod 4, added in turn, then the rest one by one."""
+    diff = a - b
+    sq = diff * diff
+    d = sq.shape[1]
+    full = d - d % 4
+    lanes = [np.zeros(sq.shape[0]) for _ in range(4)]
+    for k in range(full):
+        lanes[k % 4] += sq[:, k]
+    total = ((lanes[0] + lanes[1]) + lanes[2]) + lanes[3]
+    for k in range(full, d):
+        total += sq[:, k]
+    return total
+
+
 def nearest_neighbour_distances(points: np.ndarray) -> np.ndarray:
     """The Euclidean distance from each of ``points`` (shape (m, d), m >= 2) to its nearest
-    other point, shape (m,); exact, by brute force (O(m^2 d) time, blocks of rows bound the
-    memory). The squared distances are summed in the order of scipy's cKDTree (four running
-    sums over the coordinates i, i + 4, ... then the remainder), so the widths are the ones
-    ``cKDTree(points).query(points, k=2)`` gives, without importing scipy.spatial."""
+    other point, shape (m,); exact: the ones ``scipy.spatial.cKDTree(points).query(points,
+    k=2)`` gives (the same sums, `_squared_distances`), without importing scipy.spatial.
+
+    The candidates come from the Gram form |x|^2 + |y|^2 - 2 x.y (one matrix product); every
+    point within a bound of its rounding error of the least is then measured exactly. O(m^2 d)
+    time; blocks of rows bound the memory."""
     m, d = points.shape
+    norms = np.einsum("ij,ij->i", points, points)
+    # The Gram form's error is below (2 d + 8) eps (|x|^2 + |y|^2), the exact sums' below
+    # (d + 1) eps |x - y|^2: keep every point within 16 times twice that of the row's least.
+    eps = np.finfo(float).eps
+    slack = 16 * (2 * d + 8) * eps * (norms + norms.max())
     out = np.empty(m)
-    rows = max(1, (1 << 21) // m)  # a block's arrays hold 2^21 doubles (16 MB) each
+    rows = max(1, (1 << 20) // m)  # a block's arrays hold 2^20 doubles (8 MB) each
     for start in range(0, m, rows):
-        block = points[start:start + rows]
-        n = block.shape[0]
-        sums = [np.zeros((n, m)) for _ in range(4)]
-        term = np.empty((n, m))
-        full = d - d % 4
-
-        def square(k: int, block: np.ndarray = block, term: np.ndarray = term) -> np.ndarray:
-            np.subtract(block[:, k, None], points[None, :, k], out=term)
-            return np.multiply(term, term, out=term)
-
-        for k in range(full):
-            sums[k % 4] += square(k)
-        sq = sums[0]
-        sq += sums[1]
-        sq += sums[2]
-        sq += sums[3]
-        for k in range(full, d):
-            sq += square(k)
-        sq[np.arange(n), np.arange(start, start + n)] = np.inf  # not the point itself
-        out[start:start + n] = np.sqrt(sq.min(axis=1))
+        stop = min(start + rows, m)
+        gram = norms[start:stop, None] + norms[None, :] - 2.0 * (points[start:stop] @ points.T)
+        gram[np.arange(stop - start), np.arange(start, stop)] = np.inf  # not the point itself
+        least = gram.min(axis=1)
+        bound = least + 2 * slack[start:stop] + 32 * (d + 1) * eps * np.abs(least)
+        i, j = np.nonzero(gram <= bound[:, None])
+        exact = _squared_distances(points[start + i], points[j])
+        best = np.full(stop - start, np.inf)
+        np.minimum.at(best, i, exact)
+        out[start:stop] = np.sqrt(best)
     return out
 
 
