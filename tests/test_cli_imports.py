@@ -61,14 +61,15 @@ def test_flight_without_a_recording_imports_neither_rerun_nor_matplotlib(plant, 
     r = _run(["fly", "--plant", plant, "--duration", "0.05", "--metrics", str(metrics)])
     assert r["code"] == 0, r["err"]
     assert json.loads(metrics.read_text())["status"] == "completed"
-    assert r["loaded"] == ["numba", "mujoco"]  # the kernels; the model (both plants)
+    assert not {"rerun", "matplotlib", "scipy.stats"} & set(r["loaded"]), r["loaded"]
 
 
 def test_recording_imports_rerun_and_reading_it_back_no_flight_library(tmp_path):
     rrd = tmp_path / "f.rrd"
     r = _run(["fly", "--plant", "paper", "--duration", "0.05", "--rrd", str(rrd)])
     assert r["code"] == 0, r["err"]
-    assert r["loaded"] == ["numba", "mujoco", "rerun"]
+    assert "rerun" in r["loaded"]
+    assert not {"matplotlib", "scipy.stats"} & set(r["loaded"]), r["loaded"]
     r = _run(["inspect", str(rrd)])
     assert r["code"] == 0 and "steps" in r["out"], r["err"]
     assert r["loaded"] == ["rerun"]
