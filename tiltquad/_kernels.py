@@ -21,6 +21,14 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 
+@njit(cache=True)
+def copy_into(dst, src):
+    """dst[i] = src[i] for the length of dst (1-D arrays): an array copy without numpy's
+    shape-checked slice assignment (whose error path costs seconds of compile time)."""
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
 class LowRankState(NamedTuple):
     """The state of `tiltquad.estimation.LowRankScheme` as the ``lowrank_*`` kernels take it
     (one argument): the three buffers of `lowrank_buffers` (rows, core, vec; `LowRankViews`
@@ -371,7 +379,7 @@ def _update(st, s, y):
         c = np.zeros(r + 1)
         c2 = np.empty(r)
         v = st.work[0]
-        v[:] = s
+        copy_into(v, s)
         _rows_dot(u, r, 0, h, s, c)
         _rows_axpy(u, r, c, -1.0, v)
         _rows_dot(u, r, 0, h, v, c2)  # the second pass keeps U orthonormal to round-off

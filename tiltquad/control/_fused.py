@@ -327,7 +327,7 @@ def aftnc_rot_post(st, eta):
     frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
     for i in range(3):
         mem[HELD_B + i] = out[OUT_CMD + i]
-    st.s1_prev[:] = st.s1
+    _kernels.copy_into(st.s1_prev, st.s1)
     mem[HAS_PREV] = 1.0
 
 
@@ -344,7 +344,8 @@ def aftnc_rot_step(st, eta, eta_dot, rp, rv, ra):
     est = np.empty(3)
     lowrank_adapt(sc, pre.s1[ad.b0:ad.b0 + m], ad.b0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain,
                   ad.c, ad.eps, est)
-    out[OUT_EST:OUT_EST + 3] = est
+    for i in range(3):
+        out[OUT_EST + i] = est[i]
     _scheme_norms(sc, out)
     aftnc_rot_post(pre, eta)
 
@@ -385,7 +386,7 @@ def aftnc_tra_pre(st, xi, xi_dot, eta, rp, rv, ra):
     e2 = out[OUT_ERR2:OUT_ERR2 + 3]
     if first:
         st.fs_x[:] = 0.0
-        st.fe_x[:] = e2  # e2f(0) = e2(0), Open point 6
+        _kernels.copy_into(st.fe_x, e2)  # e2f(0) = e2(0), Open point 6
         st.ff_x[:] = 0.0
     else:
         _kernels.foh_step(st.fs_x, st.s2_prev, st.s2, f.a, f.b0, f.b1)
@@ -420,7 +421,7 @@ def aftnc_tra_post(st):
         out[OUT_GEN + i] = ui
         mem[HELD_B + i] = ui
         mem[HELD_A + i] = v[i] + st.grav[i]
-    st.s2_prev[:] = st.s2
+    _kernels.copy_into(st.s2_prev, st.s2)
     mem[HAS_PREV] = 1.0
 
 
@@ -434,7 +435,8 @@ def aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     out = pre.core.out
     est = np.empty(3)
     lowrank_adapt(sc, pre.s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain, ad.c, ad.eps, est)
-    out[OUT_EST:OUT_EST + 3] = est
+    for i in range(3):
+        out[OUT_EST + i] = est[i]
     _scheme_norms(sc, out)
     aftnc_tra_post(pre)
 
@@ -463,7 +465,8 @@ def _anc_network(v, net, s, w, gain, c, out):
     rbf_bank(v, net, s)
     est = np.empty(3)
     _kernels.sigma_mod_step(w, s, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, est)
-    out[OUT_EST:OUT_EST + 3] = est
+    for i in range(3):
+        out[OUT_EST + i] = est[i]
     out[OUT_WNORM] = _frobenius(w)
     out[OUT_LNORM] = np.nan
 

@@ -553,7 +553,8 @@ def _is(pk, cls):
 def _read_state(pk, out):
     if _is(pk, MujocoKernel):
         def impl(pk, out):
-            out[:] = pk.state
+            for i in range(15):
+                out[i] = pk.state[i]
         return impl
     if _is(pk, PaperKernel):
         return lambda pk, out: paper_state(pk, out)
@@ -568,7 +569,8 @@ def _apply_wrench(pk, wrench):
             for i in range(6):
                 if not math.isfinite(wrench[i]):
                     return 1
-            pk.wrench[:] = wrench
+            for i in range(6):
+                pk.wrench[i] = wrench[i]
             return 0
         return impl
 

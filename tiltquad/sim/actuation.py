@@ -24,6 +24,7 @@ from numba import njit
 from numba.extending import overload
 
 from .. import frames
+from .._kernels import copy_into
 from .._native import call_hook
 from ..allocation.pinv import ACCEPTED, FastPath, alloc_pinv
 from ..control.kernels import applied
@@ -98,14 +99,14 @@ def allocate(k, ak, w, eta):
             for i in range(6):
                 ak.achieved[i] = ak.big[nf + i]
                 ak.residual[i] = ak.big[nf + 6 + i]
-            ak.prev_big[:] = ak.big
-            ak.prev_demand[:] = ak.demand
+            copy_into(ak.prev_big, ak.big)
+            copy_into(ak.prev_demand, ak.demand)
             st.by_kernel = 1
     if not accepted:
         if call_hook(ak.qp_fn, k) != 0:
             return 1
         st.by_kernel = 0
-    ak.prev[:] = ak.cur
+    copy_into(ak.prev, ak.cur)
     st.has_prev = 1
     if (st.feasible != 0) == (st.saturated != 0):
         st.saturated = 0 if st.feasible != 0 else 1
@@ -140,7 +141,7 @@ def _act(k, j, pk, ck, ak, lk):
         def impl(k, j, pk, ck, ak, lk):
             if apply_wrench(pk, lk.wrench) != 0:
                 return 2
-            lk.achieved[:] = lk.wrench
+            copy_into(lk.achieved, lk.wrench)
             return 0
         return impl
     if _is(ak, AllocKernel):

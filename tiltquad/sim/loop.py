@@ -155,7 +155,7 @@ def record(j, lk, ref, log):
     return CONTINUE
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # compiled once, as part of `fly`
 def control_step(k, pk, ck, ak, lk, log, plog):
     """Control step k (module docstring). Returns CONTINUE or why the loop must stop."""
     s = lk.scalars[0]
