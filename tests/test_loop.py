@@ -208,7 +208,7 @@ def test_the_hook_sees_the_plant_every_k_steps():
 @pytest.mark.parametrize("bad, error", [
     (object(), TypeError),
     (type("NoDt", (), {"reset": lambda s: None, "update": lambda s, a, b: None})(), TypeError),
-])
+], ids=["object", "no-dt"])
 def test_a_controller_outside_the_protocol_is_refused_before_anything_runs(bad, error):
     plant = PaperPlant(PARAMS)
     with pytest.raises(error, match="Controller protocol|dt"):

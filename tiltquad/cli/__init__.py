@@ -92,6 +92,7 @@ _LAZY = {
     "FlightSetup": ".fly", "make_plant": ".fly", "setup_flight": ".fly",
     "default_setup": ".fly", "cmd_fly": ".fly", "cmd_compare": ".compare",
     "cmd_allocate": ".allocate", "cmd_inspect": ".inspect", "cmd_demo": ".demo",
+    "cmd_warmup": ".warmup",
 }
 
 
@@ -155,6 +156,16 @@ def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool) -> None
                         "flights; metrics windows outside it are empty)")
 
 
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--jobs must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--jobs must be an integer >= 1, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the `tiltquad` command."""
     parser = Parser(prog="tiltquad", description=__doc__.split("\n\n")[0])
@@ -193,6 +204,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     insp = sub.add_parser("inspect", help="headless summary of a logged flight (.rrd)")
     insp.add_argument("rrd", type=Path)
+
+    warm = sub.add_parser("warmup", help="compile the flight kernels for this machine ahead "
+                                         "of use (in parallel processes)")
+    warm.add_argument("--jobs", type=_jobs, default=1, metavar="N",
+                      help="processes (default 1)")
 
     demo = sub.add_parser("demo", help="the main job (make demo)")
     demo.add_argument("--out", type=Path, default=Path("out"))
