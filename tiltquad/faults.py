@@ -7,9 +7,15 @@ A `FaultSchedule` lists faults, each a frozen dataclass with its start time; pas
 are logged as events (t, "WARN", text) in ``FlightLog.events``.
 
 * `RotorFailure` (rotor i, 1-based like the MJCF names ``thrust1..4``): from t on the rotor
-  produces no thrust. The plant forces its thrust command and its lagged thrust to 0
-  (`tiltquad.plants.MujocoPlant.fail_rotor`; a lost propeller, not a slow spin-down) and
-  the allocator is told: ``allocate(..., failed={i - 1})`` re-allocates over the healthy rotors.
+  produces no thrust. Known (the default): the plant forces its thrust command and its lagged
+  thrust to 0 and stops its motor (`tiltquad.plants.MujocoPlant.fail_rotor`; a failed motor,
+  reported at once by its controller) and the allocator is told: ``allocate(..., failed={i -
+  1})`` re-allocates over the healthy rotors. ``silent=True``: the propeller is lost, the motor
+  spins on as commanded (`tiltquad.plants.MujocoPlant.degrade_rotor` to 0) and nobody is told:
+  only the fault detector (`tiltquad.resilience.detector`) can find it and tell the allocator.
+* `RotorDegradation` (rotor i, fraction K in [0, 1)): from t on the rotor produces K times the
+  thrust of its spin speed (a damaged propeller), unknown to the allocator; the controller's
+  adaptation is the answer to it.
 * `StuckJoint` (``servo{i}`` or ``push{i}``): from t on the hinge's position actuator holds the
   angle the joint had at t (`tiltquad.plants.MujocoPlant.stick_joint`). The allocator is not told (its API has no
   stuck-joint input); the controller sees the effect through the state.
@@ -37,8 +43,9 @@ from typing import Any, Union
 import numpy as np
 
 __all__ = [
-    "Fault", "FaultSchedule", "Gust", "RotorFailure", "SensorNoise", "StuckJoint",
-    "parse_gust", "parse_rotor_failure", "parse_sensor_noise", "parse_stuck_joint",
+    "Fault", "FaultSchedule", "Gust", "RotorDegradation", "RotorFailure", "SensorNoise",
+    "StuckJoint", "parse_gust", "parse_rotor_degradation", "parse_rotor_failure",
+    "parse_sensor_noise", "parse_stuck_joint",
 ]
 
 _JOINT = re.compile(r"(servo|push)([1-9][0-9]*)")
@@ -65,30 +72,74 @@ def _sigma(value: Any, what: str) -> float:
     return value
 
 
+def _rotor(r: Any, what: str) -> int:
+    if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or r < 1:
+        raise ValueError(f"{what} must be an integer >= 1 (1-based), got {r!r}")
+    return int(r)
+
+
 @dataclass(frozen=True)
 class RotorFailure:
-    """Rotor ``rotor`` (1-based: MJCF ``thrust{rotor}``) produces no thrust from ``t`` (s) on.
+    """Rotor ``rotor`` (1-based: MJCF ``thrust{rotor}``) produces no thrust from ``t`` (s) on;
+    known to the flight at once, or ``silent`` (a lost propeller nobody reports: module
+    docstring).
 
     Raises:
-        ValueError: ``rotor`` is not an integer >= 1, or ``t`` is not a finite time >= 0.
+        ValueError: ``rotor`` is not an integer >= 1, ``t`` is not a finite time >= 0, or
+            ``silent`` is not a bool.
     """
 
     rotor: int
     t: float
+    silent: bool = False
 
     def __post_init__(self) -> None:
-        r = self.rotor
-        if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or r < 1:
-            raise ValueError(f"RotorFailure.rotor must be an integer >= 1 (1-based), got {r!r}")
-        object.__setattr__(self, "rotor", int(r))
+        object.__setattr__(self, "rotor", _rotor(self.rotor, "RotorFailure.rotor"))
         object.__setattr__(self, "t", _time(self.t, "RotorFailure.t"))
+        if not isinstance(self.silent, (bool, np.bool_)):
+            raise ValueError(f"RotorFailure.silent must be True or False, got {self.silent!r}")
+        object.__setattr__(self, "silent", bool(self.silent))
 
     @property
     def start(self) -> float:
         return self.t
 
     def describe(self) -> str:
+        if self.silent:
+            return f"rotor {self.rotor} lost its propeller (no thrust; not announced)"
         return f"rotor {self.rotor} failed (no thrust)"
+
+
+@dataclass(frozen=True)
+class RotorDegradation:
+    """Rotor ``rotor`` (1-based) produces only ``fraction`` of its thrust from ``t`` (s) on,
+    unknown to the allocator (a damaged propeller).
+
+    Raises:
+        ValueError: ``rotor`` is not an integer >= 1, ``t`` not a finite time >= 0, or
+            ``fraction`` not a number in [0, 1).
+    """
+
+    rotor: int
+    t: float
+    fraction: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rotor", _rotor(self.rotor, "RotorDegradation.rotor"))
+        object.__setattr__(self, "t", _time(self.t, "RotorDegradation.t"))
+        k = self.fraction
+        if isinstance(k, bool) or not isinstance(k, (int, float, np.number)) or not (
+                math.isfinite(k) and 0.0 <= k < 1.0):
+            raise ValueError(f"RotorDegradation.fraction must be a number in [0, 1), got {k!r}")
+        object.__setattr__(self, "fraction", float(k))
+
+    @property
+    def start(self) -> float:
+        return self.t
+
+    def describe(self) -> str:
+        return (f"rotor {self.rotor} degraded to {100 * self.fraction:g} % of its thrust "
+                "(not announced)")
 
 
 @dataclass(frozen=True)
@@ -213,8 +264,8 @@ class Gust:
         return f"gust ({fx:g}, {fy:g}, {fz:g}) N world frame until t = {self.t1:g} s"
 
 
-Fault = Union[RotorFailure, StuckJoint, SensorNoise, Gust]
-_FAULT_TYPES = (RotorFailure, StuckJoint, SensorNoise, Gust)
+Fault = Union[RotorFailure, RotorDegradation, StuckJoint, SensorNoise, Gust]
+_FAULT_TYPES = (RotorFailure, RotorDegradation, StuckJoint, SensorNoise, Gust)
 
 
 @dataclass(frozen=True)
@@ -269,10 +320,12 @@ class FaultSchedule:
                 raise ValueError(f"{f.describe()}: needs the MuJoCo plant (the paper plant "
                                  "takes a body wrench: it has no rotors, hinges or external "
                                  "force input)")
-            if isinstance(f, RotorFailure):
+            if isinstance(f, (RotorFailure, RotorDegradation)):
                 n = plant.geometry.n_rotors
                 if f.rotor > n:
-                    raise ValueError(f"rotor failure: rotor {f.rotor} out of range 1..{n}")
+                    what = "rotor failure" if isinstance(f, RotorFailure) else \
+                        "rotor degradation"
+                    raise ValueError(f"{what}: rotor {f.rotor} out of range 1..{n}")
                 if allocator is None:
                     raise ValueError(f"{f.describe()}: needs the allocator (the plant's "
                                      "ideal-wrench mode has no rotors)")
@@ -302,12 +355,40 @@ def _split_at(text: str, syntax: str) -> tuple[str, str]:
     return head.strip(), tail.strip()
 
 
-def parse_rotor_failure(text: str) -> RotorFailure:
-    """``"I@T"`` (rotor I, 1-based, fails at T s) -> `RotorFailure`."""
-    head, tail = _split_at(text, "I@T (rotor 1..4 @ time in s), e.g. 2@10")
+def _rotor_head(head: str, text: str) -> int:
     if not head.isdigit() or int(head) < 1:
         raise ValueError(f"rotor must be an integer >= 1 (1-based), got {head!r} in {text!r}")
-    return RotorFailure(int(head), _time(_number(tail, "failure time"), "failure time"))
+    return int(head)
+
+
+def parse_rotor_failure(text: str) -> RotorFailure:
+    """``"I@T"`` (rotor I, 1-based, fails at T s, known at once) or ``"I@T:silent"`` (its
+    propeller is lost, nobody is told) -> `RotorFailure`."""
+    syntax = "I@T or I@T:silent (rotor 1..4 @ time in s), e.g. 2@10"
+    head, tail = _split_at(text, syntax)
+    when, colon, kind = tail.partition(":")
+    if colon and kind.strip() != "silent":
+        raise ValueError(f"expected {syntax}, got {text!r} (unknown kind {kind.strip()!r})")
+    return RotorFailure(_rotor_head(head, text),
+                        _time(_number(when.strip(), "failure time"), "failure time"),
+                        silent=bool(colon))
+
+
+def parse_rotor_degradation(text: str) -> RotorDegradation:
+    """``"I@T:K"`` (rotor I, 1-based, keeps a fraction K in [0, 1) of its thrust from T s on,
+    unannounced) -> `RotorDegradation`."""
+    syntax = "I@T:K (rotor 1..4 @ time in s : thrust fraction in [0, 1)), e.g. 3@10:0.5"
+    head, tail = _split_at(text, syntax)
+    when, colon, fraction = tail.partition(":")
+    if not colon or not fraction.strip():
+        raise ValueError(f"expected {syntax}, got {text!r}")
+    k = _number(fraction.strip(), "thrust fraction")
+    if not 0.0 <= k < 1.0:
+        raise ValueError(f"thrust fraction must be in [0, 1), got {fraction.strip()!r} in "
+                         f"{text!r}")
+    return RotorDegradation(_rotor_head(head, text),
+                            _time(_number(when.strip(), "degradation time"),
+                                  "degradation time"), k)
 
 
 def parse_stuck_joint(text: str) -> StuckJoint:

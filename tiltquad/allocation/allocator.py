@@ -25,6 +25,7 @@ from .answer import WRENCH_COMPONENTS, Allocation, finish, pinv_answer
 from .continuity import continuity_term
 from .lift import lift_floor as apply_lift_floor
 from .pinv import ANGLE_UNDEFINED, LIMIT_BROKEN, STEP_TOO_FAR, FastPath, alloc_pinv_arrays
+from .priority import allocate_failed
 from .problem import Problem
 from .qp import active_rows, layer2, layer2_plain, remember_normal, separated
 from .rates import rate_step
@@ -73,6 +74,10 @@ class Allocator:
             largest attainable lift) of force along ``up`` before the torque is met
             (`tiltquad.allocation.lift`). The vehicle's weight m g, or a little more, keeps it
             in the air when the demand is out of reach; feasible demands are unaffected.
+        failure_priority: with failed rotors, a demand out of reach is allocated in the order
+            lift floor, roll/pitch torque, force, yaw torque (`tiltquad.allocation.priority`;
+            default); False: the order of the intact vehicle (lift floor, torque, force).
+            Not with rate limits.
 
     Raises:
         TypeError: ``model_or_geometry`` is neither a ``mujoco.MjModel`` nor a
@@ -81,8 +86,8 @@ class Allocator:
             ``thrust_min`` outside [0, rho T_max), an unknown rotor index in ``failed``, an
             unknown ``ball_facets``, a non-positive ``tolerance`` / negative ``hold_thrust``, a
             negative or non-finite ``continuity``, a non-positive or non-finite rate or
-            ``dt``, a ``lift_floor`` that is not None or a positive finite number. The
-            message names the value.
+            ``dt``, a ``lift_floor`` that is not None or a positive finite number, a
+            ``failure_priority`` that is not a bool. The message names the value.
     """
 
     def __init__(
@@ -100,6 +105,7 @@ class Allocator:
         thrust_rate: float | None = None,
         dt: float = 1e-3,
         lift_floor: float | None = None,
+        failure_priority: bool = True,
     ) -> None:
         if not isinstance(model_or_geometry, (mujoco.MjModel, RotorGeometry)):
             raise TypeError(
@@ -115,7 +121,8 @@ class Allocator:
         self._settings = Settings(
             geometry, tilt_margin=tilt_margin, thrust_min=thrust_min, ball_facets=ball_facets,
             tolerance=tolerance, hold_thrust=hold_thrust, continuity=continuity,
-            servo_rate=servo_rate, thrust_rate=thrust_rate, dt=dt, lift_floor=lift_floor)
+            servo_rate=servo_rate, thrust_rate=thrust_rate, dt=dt, lift_floor=lift_floor,
+            failure_priority=failure_priority)
         self._problems: dict[frozenset[int], Problem] = {}
         self.failed: tuple[int, ...] = tuple(sorted(self._check_failed(failed)))
         """Rotors failed by default."""
@@ -140,6 +147,8 @@ class Allocator:
     hold_thrust = _setting("hold_thrust", "Below this thrust (N) an angle is held.")
     continuity = _setting("continuity", "mu, the weight of the continuity term (0: off).")
     lift_floor = _setting("lift_floor", "L_f, N, or None (`tiltquad.allocation.lift`).")
+    failure_priority = _setting("failure_priority", "Whether failed rotors get the failure "
+                                "priorities (`tiltquad.allocation.priority`).")
     servo_rate = _setting("servo_rate", "Hinge slew-rate limit, rad/s, or None.")
     thrust_rate = _setting("thrust_rate", "Thrust rate limit, N/s, or None.")
     dt = _setting("dt", "The period between consecutive calls, s (for the rate limits).")
@@ -373,6 +382,13 @@ class Allocator:
         peak = max(map(abs, wl))
         if peak > s.demand_cap:
             wq = w * (s.demand_cap / peak)
+        # ---- failed rotors: the failure priorities (`tiltquad.allocation.priority`) ----
+        if problem.failed and s.failure_priority and not s.rate:
+            prioritised = allocate_failed(s, w, wq, problem, hold_servo, hold_push, previous,
+                                          lift)
+            if prioritised is not None:
+                return prioritised
+        # ----
         if previous is None:  # the hot path: no continuity term, no rate limits
             answer, step = layer2_plain(s, wq, wl, w, peak, problem, violation)
             if answer is None:  # every QP failed (not expected): the clipped pinv answer

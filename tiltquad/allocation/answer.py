@@ -74,6 +74,11 @@ class Allocation:
             ``"fallback"`` if every QP failed (the clipped pseudo-inverse answer, or in layer 3
             layer 2's answer clipped to the rate boxes; not expected in practice).
         failed: indices of the failed rotors (thrust 0, angles held), sorted.
+        unmet: the first part of the demand in priority order the answer does not meet:
+            ``""`` (feasible), ``"lift"`` (less lift along ``up`` than the lift floor asks:
+            the floor is above the largest lift; failure priorities only), ``"roll_pitch"``
+            (the body x, y torque), ``"force"``, ``"yaw"`` (the body z torque); from the
+            residual, to the tolerance (`tiltquad.allocation.priority`).
     """
 
     feasible: bool
@@ -90,6 +95,7 @@ class Allocation:
     stage: str
     qp_step: str
     failed: tuple[int, ...]
+    unmet: str = ""
 
     @classmethod
     def _make(
@@ -122,8 +128,8 @@ class Allocation:
 _new_object = object.__new__
 assert tuple(f.name for f in fields(Allocation)) == (
     "feasible", "margin", "residual", "achieved", "demanded", "thrust", "rotor_speed", "servo",
-    "push", "f", "active", "stage", "qp_step", "failed",
-), "Allocation._make must fill every field"
+    "push", "f", "active", "stage", "qp_step", "failed", "unmet",
+), "Allocation._make must fill every field but unmet (its default is the class attribute)"
 
 
 def to_json(allocation: Allocation) -> dict[str, Any]:
@@ -290,10 +296,17 @@ def finish(
     achieved.setflags(write=False)
     residual.setflags(write=False)
     w.setflags(write=False)
-    return Allocation._make(
+    answer = Allocation._make(
         feasible, margin, residual, achieved, w, out[:n], out[n : 2 * n], out[2 * n : 3 * n],
         out[3 * n :], f_arr.reshape(n, 3), tuple(active), stage, qp_step, problem.failed,
     )
+    if not feasible:  # the first part of the demand not met (`Allocation.unmet`)
+        tol = s.tolerance
+        r = residual.tolist()
+        answer.__dict__["unmet"] = (
+            "roll_pitch" if abs(r[3]) > tol or abs(r[4]) > tol else
+            "force" if abs(r[0]) > tol or abs(r[1]) > tol or abs(r[2]) > tol else "yaw")
+    return answer
 
 
 def rotor_slack(s: Settings, i: int, t: float, fx: float, fy: float, fz: float) -> float:

@@ -92,7 +92,7 @@ class Settings:
         "lift_floor", "servo_rate", "thrust_rate", "dt", "rate", "servo_step", "thrust_step",
         "step_check", "accept_angle", "accept_thrust", "continuity_scale", "continuity_floor",
         "soft_hold", "rate_labels", "tmax", "servo_lim", "push_lim", "demand_cap", "tmax_sum",
-        "faces_py", "inv_kf", "inv_tmax", "idle_thrust", "zeros",
+        "faces_py", "inv_kf", "inv_tmax", "idle_thrust", "zeros", "failure_priority",
     )
 
     def __init__(
@@ -109,6 +109,7 @@ class Settings:
         thrust_rate: float | None,
         dt: float,
         lift_floor: float | None,
+        failure_priority: bool = True,
     ) -> None:
         self.geometry = geometry
         self.n_rotors: int = geometry.n_rotors
@@ -168,6 +169,9 @@ class Settings:
             raise ValueError(f"lift_floor must be None or a positive finite number of newtons, "
                              f"got {lift_floor!r}")
         self.lift_floor = None if lift_floor is None else float(lift_floor)
+        if not isinstance(failure_priority, bool):
+            raise ValueError(f"failure_priority must be True or False, got {failure_priority!r}")
+        self.failure_priority = failure_priority
         self.servo_rate = None if servo_rate is None else float(servo_rate)
         self.thrust_rate = None if thrust_rate is None else float(thrust_rate)
         self.dt = float(dt)

@@ -72,14 +72,17 @@ MUJOCO_PARAMS = np.dtype([
     ("spinning", "i8"),      # 1: the thrusts follow the spin speeds (has_spin, actuator mode)
 ])
 
-#: Per rotor: thrust limit, alive (1.0 / 0.0 after a failure), stuck servo and push angles
-#: (NaN: not stuck), the ctrl indices of its thrust, servo and push actuators; with a spinning
-#: propeller the ctrl index and activation address of its motor, the qvel and qpos addresses of
-#: its spin hinge (-1: none) and the thrust k_f w^2 of its current spin speed w (N).
+#: Per rotor: thrust limit, alive (1.0 / 0.0 after a failure: its motor is stopped), stuck
+#: servo and push angles (NaN: not stuck), the ctrl indices of its thrust, servo and push
+#: actuators; with a spinning propeller the ctrl index and activation address of its motor, the
+#: qvel and qpos addresses of its spin hinge (-1: none) and the thrust of its current spin
+#: speed w (N); the fraction of its thrust the rotor still produces (1.0 healthy, 0.0 a lost
+#: propeller: the thrust is fraction * k_f w^2, the motor and the speed as commanded).
 ROTOR = np.dtype([
     ("thrust_max", "f8"), ("alive", "f8"), ("stuck_servo", "f8"), ("stuck_push", "f8"),
     ("thrust_ctrl", "i8"), ("servo_ctrl", "i8"), ("push_ctrl", "i8"), ("motor_ctrl", "i8"),
     ("motor_act", "i8"), ("spin_dof", "i8"), ("spin_qpos", "i8"), ("thrust", "f8"),
+    ("fraction", "f8"),
 ])
 
 #: Command modes of a MuJoCo plant.
@@ -211,18 +214,20 @@ def set_contact(pk, on):
 
 @njit(cache=True)
 def rotor_thrusts(pk, to_ctrl):
-    """With spinning propellers: each rotor's thrust T = k_f w^2 of its spin speed w, clipped
-    to T_max (0 for a failed rotor), into the rotor table and, with ``to_ctrl``, into the
-    thrust actuator's ctrl, which holds it over the coming physics step (MuJoCo cannot make a
-    force quadratic in a joint speed; docs/model.md). The thrust so follows the motor's speed
-    loop, which carries the rotor lag."""
+    """With spinning propellers: each rotor's thrust T = c k_f w^2 of its spin speed w
+    (k_f w^2 clipped to T_max; c the rotor's thrust fraction, 0 for a failed rotor), into the
+    rotor table and, with ``to_ctrl``, into the thrust actuator's ctrl, which holds it over
+    the coming physics step (MuJoCo cannot make a force quadratic in a joint speed;
+    docs/model.md). The thrust so follows the motor's speed loop, which carries the rotor
+    lag."""
     p = pk.params[0]
     if p.spinning == 0:
         return
     for i in range(pk.rotors.shape[0]):
         rot = pk.rotors[i]
         w = pk.qvel[rot.spin_dof]
-        thrust = min(pk.kf * w * w, rot.thrust_max) if rot.alive != 0.0 else 0.0
+        thrust = (rot.fraction * min(pk.kf * w * w, rot.thrust_max) if rot.alive != 0.0
+                  else 0.0)
         rot.thrust = thrust
         if to_ctrl:
             pk.ctrl[rot.thrust_ctrl] = thrust
@@ -362,9 +367,10 @@ def mujoco_advance(pk):
 def mujoco_actuators(pk, servo, push, speed):
     """Write an actuator command (servo and push angles, rad; rotor speeds, rad/s; each (n,))
     to ``ctrl``: the speeds to the rotor motors (spinning propellers; 0 for a failed rotor),
-    or the thrust k_f omega^2 clipped to T_max to the lagged thrust actuators (0 for a failed
-    rotor); a stuck hinge's held angle instead of its command. Returns 2 (writing nothing) if
-    a length is not n, 1 if a value is not finite or a speed negative, else 0."""
+    or the thrust c k_f omega^2 (k_f omega^2 clipped to T_max, c the rotor's thrust fraction)
+    to the lagged thrust actuators (0 for a failed rotor); a stuck hinge's held angle instead
+    of its command. Returns 2 (writing nothing) if a length is not n, 1 if a value is not
+    finite or a speed negative, else 0."""
     n = pk.rotors.shape[0]
     if servo.shape[0] != n or push.shape[0] != n or speed.shape[0] != n:
         return 2
@@ -384,7 +390,7 @@ def mujoco_actuators(pk, servo, push, speed):
         if rot.motor_ctrl >= 0:
             pk.ctrl[rot.motor_ctrl] = w
         else:
-            pk.ctrl[rot.thrust_ctrl] = min(pk.kf * w * w, rot.thrust_max)
+            pk.ctrl[rot.thrust_ctrl] = rot.fraction * min(pk.kf * w * w, rot.thrust_max)
         pk.ctrl[rot.servo_ctrl] = servo[i] if math.isnan(rot.stuck_servo) else rot.stuck_servo
         pk.ctrl[rot.push_ctrl] = push[i] if math.isnan(rot.stuck_push) else rot.stuck_push
         pk.speed[i] = w

@@ -493,6 +493,7 @@ class MujocoPlant:
             p[name] = 0.0
         p["mode"] = kern.ACTUATORS
         self._rotors["alive"] = 1.0
+        self._rotors["fraction"] = 1.0
         self._rotors["stuck_servo"] = np.nan
         self._rotors["stuck_push"] = np.nan
         count = d.warning.number
@@ -566,6 +567,44 @@ class MujocoPlant:
         else:
             d.act[int(self._thrust_actadr[i])] = 0.0
         self.kernel.speed[i] = 0.0
+
+    def degrade_rotor(self, index: int, fraction: float) -> None:
+        """Rotor ``index`` (0-based) produces only ``fraction`` of its thrust from now on (a
+        damaged or lost propeller: 0 is no thrust at all), its motor still driven as
+        commanded (its spin speed, the rotor-speed telemetry, follows the command as
+        before). The thrust acting now is scaled at once. Cleared by `reset`; a failed rotor
+        (`fail_rotor`) stays failed.
+
+        Raises:
+            ValueError: ``index`` is not a rotor index 0..n-1, or ``fraction`` is not a
+                number in [0, 1].
+        """
+        i = self._rotor_index(index)
+        if isinstance(fraction, bool) or not isinstance(fraction, (int, float, np.number)) \
+                or not 0.0 <= float(fraction) <= 1.0:
+            raise ValueError(f"thrust fraction must be a number in [0, 1], got {fraction!r}")
+        rot = self._rotors[i]
+        old, new = float(rot["fraction"]), float(fraction)
+        rot["fraction"] = new
+        if rot["alive"] == 0.0:
+            return
+        ratio = new / old if old > 0.0 else 0.0
+        d = self.data
+        ctrl = int(self._thrust_act[i])
+        if self._spinning:
+            rot["thrust"] = new * min(self._kf * float(d.qvel[int(rot["spin_dof"])]) ** 2,
+                                      float(rot["thrust_max"]))
+            d.ctrl[ctrl] = rot["thrust"]
+        else:
+            adr = int(self._thrust_actadr[i])
+            d.act[adr] = d.act[adr] * ratio if old > 0.0 else 0.0
+            d.ctrl[ctrl] = d.ctrl[ctrl] * ratio if old > 0.0 else 0.0
+
+    @property
+    def thrust_fractions(self) -> np.ndarray:
+        """The fraction of its thrust each rotor produces (1 healthy, 0 a failed rotor or a
+        lost propeller), (n,)."""
+        return np.where(self._rotors["alive"] == 0.0, 0.0, self._rotors["fraction"])
 
     def stick_joint(self, name: str) -> float:
         """Hinge ``name`` (``"servo{i}"`` or ``"push{i}"``, 1-based) holds the angle it has now:

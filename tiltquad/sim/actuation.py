@@ -40,6 +40,8 @@ ALLOC_STATE = np.dtype([
     ("feasible", "i8"),   # the last answer's verdict
     ("saturated", "i8"),  # 1 while the answers are infeasible
     ("changes", "i8"),    # verdict changes so far
+    ("unmet", "i8"),      # the last answer's `Allocation.unmet` (code of
+                          # `tiltquad.resilience.governor.UNMET_CODES`)
 ])
 
 
@@ -96,6 +98,7 @@ def allocate(k, ak, w, eta):
             nf = fp.n_f
             st.margin = value
             st.feasible = 1
+            st.unmet = 0
             for i in range(6):
                 ak.achieved[i] = ak.big[nf + i]
                 ak.residual[i] = ak.big[nf + 6 + i]

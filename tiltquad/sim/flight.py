@@ -9,7 +9,9 @@ between the steps where something happens outside the loop (the timeline):
   from the seeded generator, the reference in one call of the whole block,
   `tiltquad.references.sample_block`);
 * a fault starts or ends (`tiltquad.faults`): the plant is told, the allocator gets the new set
-  of healthy rotors, an event is logged;
+  of healthy rotors (a known rotor failure; the governor is told too), an event is logged;
+* the fault detector declares a rotor lost (the loop stops after that step's physics,
+  `tiltquad.sim.loop.DETECTED`): the allocator and the governor are told, an event is logged;
 * the ring buffer of a ``log_window`` wraps (its rows are folded into the running statistics);
 * the P1/P2 excitation check of an estimation scheme is sampled (every `EXCITATION_EVERY`
   steps);
@@ -42,7 +44,7 @@ from ..control.protocol import (
     ReportsExcitation,
     check_controller,
 )
-from ..faults import NOISE_STREAM, FaultSchedule, Gust, RotorFailure, StuckJoint
+from ..faults import NOISE_STREAM, FaultSchedule, Gust, RotorDegradation, RotorFailure, StuckJoint
 from ..plants import ActuatedPlant, PaperPlant, Plant, true_f2, true_f13
 from ..references import PAPER_REFERENCE, Reference, sample_block
 from . import loop as L
@@ -64,6 +66,15 @@ RUNAWAY_ERROR = 100.0
 SATURATION_EVENTS_MAX = 200
 #: Control steps per block of reference and noise samples (and between progress calls).
 BLOCK = 1000
+
+def _unmet_codes() -> dict[str, int]:
+    from ..resilience.governor import UNMET_CODES
+
+    return UNMET_CODES
+
+
+_UNMET = _unmet_codes()
+
 
 def _first_step(t: float, dt: float) -> int:
     """Index of the first control step with k dt >= t."""
@@ -178,6 +189,7 @@ class QpAllocation:
         ak.residual[:] = answer.residual
         st["margin"] = answer.margin
         st["feasible"] = int(answer.feasible)
+        st["unmet"] = _UNMET.get(getattr(answer, "unmet", ""), 0)
         if not answer.feasible and not st["saturated"]:
             self.texts[k] = _saturation_text(answer)
         self.previous = answer
@@ -192,7 +204,7 @@ class _Timeline:
         self.excitation, self.hook_every = excitation, hook_every
         self.actions: list[tuple[int, int, int, Any]] = []
         for i, f in enumerate(faults.faults):
-            if isinstance(f, (RotorFailure, StuckJoint)):
+            if isinstance(f, (RotorFailure, RotorDegradation, StuckJoint)):
                 self.actions.append((_first_step(f.t, dt), 0, i, f))
             elif isinstance(f, Gust):
                 self.actions.append((_first_step(f.t0, dt), 1, i, f))
@@ -239,6 +251,8 @@ def simulate(
     compiled: bool = True,
     hook: Callable[[Any, int], None] | None = None,
     hook_every: int = 1,
+    governor: Any = None,
+    detector: Any = None,
 ) -> FlightLog:
     """Fly ``controller`` on ``plant`` for ``duration`` s along ``reference``.
 
@@ -272,6 +286,18 @@ def simulate(
             multiple of ``hook_every`` (a renderer, a live plot, a logger of your own); the
             plant is at step k's state. It must not change the plant.
         hook_every: steps between hook calls, an integer >= 1.
+        governor: the reference governor (`tiltquad.resilience.governor`): a
+            `tiltquad.resilience.GovernorSettings`, or True for the default settings; None (the
+            default): none, the controller tracks the reference as it is. With a governor the
+            log's ``eta_d`` and ``xi_d`` are the governed reference, its blends are in
+            ``FlightLog.extra["governor"]`` ((N, 3): roll/pitch blend, yaw blend, descending)
+            and its changes are events.
+        detector: the fault detector (`tiltquad.resilience.detector`, MuJoCo plant and
+            allocator only): a `tiltquad.resilience.DetectorSettings`, True for the defaults,
+            or None (default: none). A rotor it declares lost is given to the allocator (and
+            the governor) from the next step on; ``FlightLog.extra["detections"]`` lists
+            (t, rotor, 1-based) and ``extra["detector"]`` (N, 2) its best loss estimate and
+            residual per step.
 
     Returns:
         A `FlightLog` whose status says how the run ended (module docstring).
@@ -283,7 +309,8 @@ def simulate(
             than a control period, or a log too big for this machine's memory), different
             control periods, a negative or non-integer seed, an allocator without an actuated
             plant, a fault that does not apply to this plant or starts after the flight, a bad
-            ``hook_every`` (the message names it). Nothing has run then.
+            ``hook_every``, a governor or detector that is not settings/True/None, a detector
+            without an allocator (the message names it). Nothing has run then.
         Exception: whatever a Python controller, the reference or the hook raised (the flight
             stops there).
     """
@@ -319,6 +346,19 @@ def simulate(
         raise ValueError(f"hook_every must be an integer >= 1, got {hook_every!r}")
     faults = faults if faults is not None else FaultSchedule()
     faults.check(plant, allocator, duration)
+    from ..resilience import DetectorSettings, GovernorSettings
+
+    if governor is True:
+        governor = GovernorSettings()
+    if governor is not None and not isinstance(governor, GovernorSettings):
+        raise ValueError(f"governor must be a GovernorSettings, True or None, got {governor!r}")
+    if detector is True:
+        detector = DetectorSettings()
+    if detector is not None and not isinstance(detector, DetectorSettings):
+        raise ValueError(f"detector must be a DetectorSettings, True or None, got {detector!r}")
+    if detector is not None and allocator is None:
+        raise ValueError("a detector needs the MuJoCo plant and the allocator (it compares what "
+                         "the rotors should give with what the vehicle does)")
 
     controller.reset()
     plant.reset()
@@ -382,6 +422,27 @@ def simulate(
         qp = QpAllocation(allocator, plant.geometry.n_rotors)
         ak = qp.build(log)
 
+    # The governor and the detector.
+    told: set[int] = set()  # rotors the allocator is told failed (known or detected)
+    detections: list[tuple[float, int]] = []
+    floor_z = _floor_height(plant)
+    gov = det = None
+    gk = dk = None
+    if governor is not None:
+        from ..resilience.governor import Governor
+
+        gov = Governor(governor, dt, size, _mission_probe(plant, allocator, reference,
+                                                           governor, dt, lambda: told),
+                       -math.inf if floor_z is None else floor_z + governor.floor_clearance)
+        gk = gov.kernel
+        log.governor = gk.log  # ring-ordered with the other columns (moved to extra)
+    if detector is not None:
+        from ..resilience.detector import Detector
+
+        det = Detector(detector, plant, size)
+        dk = det.kernel
+        log.detector = dk.log
+
     # The timeline.
     excitation = isinstance(controller, ReportsExcitation)
     timeline = _Timeline(faults, dt, n, size, excitation, hook_every if hook else None)
@@ -398,14 +459,41 @@ def simulate(
     callbacks: list[Callback] = list(adapter.callbacks) if adapter else []
     if qp is not None:
         callbacks.append(qp.callback)
+    if gov is not None:
+        callbacks.append(gov.callback)
     pk = plant.kernel
 
     def sample_excitation(step: int) -> None:
         e1, e2 = controller.excitation()
         samples.append((step * dt, e1.lambda_min, e1.rank, e2.lambda_min, e2.rank))
 
-    def fire(k: int) -> None:
+    def tell(text: str, t: float) -> None:
+        """The allocator, the governor and the detector told the rotors in ``told``."""
         nonlocal ak
+        failed = frozenset(told)
+        qp.set_failed(failed)
+        ak = qp.kernel
+        if gov is not None:
+            gov.fault()
+        if det is not None:
+            for i in failed:
+                det.known(i)
+        healthy = [i + 1 for i in range(plant.geometry.n_rotors) if i not in failed]
+        events.append((t, "WARN", f"{text}; the allocator re-allocates over rotors "
+                       f"{', '.join(map(str, healthy)) or 'none'}"))
+
+    def detected(step: int) -> None:
+        """The detector declared a rotor lost after step ``step``: told from the next step."""
+        rotor = det.take_detection()
+        if rotor is None or rotor in told:
+            return
+        t = (step + 1) * dt
+        told.add(rotor)
+        detections.append((t, rotor + 1))
+        tell(f"detector: rotor {rotor + 1} lost its thrust (loss estimate "
+             f"{float(det.kernel.estimate[rotor]):.2f} of its expected thrust)", t)
+
+    def fire(k: int) -> None:
         s = scalars[0]
         if k == timeline.wrap and k > 0:
             stats.fold(log, size)
@@ -413,14 +501,16 @@ def simulate(
             timeline.wrap = k + size
         for what, f in timeline.due(k):
             t = k * dt
-            if isinstance(f, RotorFailure):
+            if isinstance(f, RotorFailure) and f.silent:
+                plant.degrade_rotor(f.rotor - 1, 0.0)
+                events.append((t, "WARN", f"fault: {f.describe()}"))
+            elif isinstance(f, RotorFailure):
                 plant.fail_rotor(f.rotor - 1)
-                failed = frozenset(plant.failed_rotors)
-                qp.set_failed(failed)
-                ak = qp.kernel
-                healthy = [i + 1 for i in range(plant.geometry.n_rotors) if i not in failed]
-                events.append((t, "WARN", f"fault: {f.describe()}; the allocator re-allocates "
-                               f"over rotors {', '.join(map(str, healthy))}"))
+                told.add(f.rotor - 1)
+                tell(f"fault: {f.describe()}", t)
+            elif isinstance(f, RotorDegradation):
+                plant.degrade_rotor(f.rotor - 1, f.fraction)
+                events.append((t, "WARN", f"fault: {f.describe()}"))
             elif isinstance(f, StuckJoint):
                 angle = plant.stick_joint(f.joint)
                 events.append((t, "WARN", f"fault: {f.describe()} at {angle:+.4f} rad "
@@ -451,19 +541,24 @@ def simulate(
     status, message = "completed", ""
     k, code = 0, L.CONTINUE
     _fly = BoundKernel(L.fly)  # this flight's argument types
-    _fly(0, 0, pk, ck, ak, lk, columns, plog)  # compiled (first flight) or loaded, not timed
+    _fly(0, 0, pk, ck, ak, gk, dk, lk, columns, plog)  # compiled or loaded, not timed
     start = time.perf_counter()
     with threadpool_limits(1):  # tiny linear algebra: BLAS threads only add latency
         while True:
             fire(k)
             k1 = min(timeline.next_after(k), n)
             if compiled:
-                code = _fly(k, k1, pk, ck, ak, lk, columns, plog)
+                code = _fly(k, k1, pk, ck, ak, gk, dk, lk, columns, plog)
             else:
                 for kk in range(k, k1):
-                    code = _fly(kk, kk + 1, pk, ck, ak, lk, columns, plog)
+                    code = _fly(kk, kk + 1, pk, ck, ak, gk, dk, lk, columns, plog)
                     if code != L.CONTINUE:
                         break
+            if code == L.DETECTED:  # step info[1] done: tell, go on from the next one
+                step = int(lk.info[1])
+                detected(step)
+                k = step + 1
+                continue
             if code != L.CONTINUE:
                 break
             k = k1
@@ -490,6 +585,20 @@ def simulate(
     stats.fold(log, kept)
     log.signals = _signal_views(widths, signal_rows)
     finish_rows(log, k, kept, base, size, dt)
+    for name in ("governor", "detector"):  # ring-ordered by finish_rows with the rest
+        if name in vars(log):
+            log.extra[name] = vars(log).pop(name)
+    rotor_faults = [f for f in faults.faults if isinstance(f, (RotorFailure, RotorDegradation))]
+    log.extra["faults"] = [
+        {"kind": "degradation" if isinstance(f, RotorDegradation) else
+         "silent" if f.silent else "failure", "rotor": f.rotor, "t": f.t,
+         "fraction": f.fraction if isinstance(f, RotorDegradation) else 0.0}
+        for f in rotor_faults if f.t <= t_stop]
+    log.extra["detections"] = detections
+    log.extra["floor_z"] = floor_z
+    if gov is not None:
+        log.events.extend(gov.events(dt))
+        log.events.sort(key=lambda e: e[0])
     if samples:
         exc = np.array(samples)
         keep = exc[:, 0] >= log.t[0] - 0.5 * dt
@@ -517,6 +626,39 @@ def simulate(
     log.events.append((log.duration_s, "INFO" if status == "completed" else "ERROR",
                        f"exit: {status}" + (f" ({message})" if message else "")))
     return log
+
+
+def _floor_height(plant: Plant) -> float | None:
+    """The height of the plant's floor (a horizontal floor plane), m; None without one."""
+    planes = getattr(getattr(plant, "kernel", None), "planes", None)
+    if planes is None or not len(planes):
+        return None
+    up = [row for row in np.asarray(planes) if abs(row[2] - 1.0) < 1e-9]
+    return float(max(row[3] for row in up)) if up else None
+
+
+#: Sample spacing of the governor's release probe over its horizon, s.
+PROBE_SPACING = 0.1
+
+
+def _mission_probe(plant: Plant, allocator: Any, reference: Reference, settings: Any,
+                   dt: float, failed: Callable[[], set[int]]) -> Callable[[int], bool]:
+    """The governor's release probe: whether the mission reference's inverse-dynamics wrench
+    (`tiltquad.allocation.paper_reference_wrenches`, Tables 1-2 damping) is attainable with
+    the rotors failed now at every `PROBE_SPACING` s of the next ``probe_horizon`` s (always
+    True without an allocator)."""
+    if allocator is None or not hasattr(plant, "model"):
+        return lambda k: True
+    from ..allocation import paper_reference_wrenches
+
+    offsets = np.arange(0.0, settings.probe_horizon + 1e-9, PROBE_SPACING)
+
+    def probe(k: int) -> bool:
+        wrenches = paper_reference_wrenches(plant.model, k * dt + offsets, reference=reference)
+        down = frozenset(failed())
+        return all(allocator.allocate(w, failed=down).feasible for w in wrenches)
+
+    return probe
 
 
 def _signal_views(widths: dict[str, int], rows: np.ndarray) -> dict[str, np.ndarray]:

@@ -6,6 +6,8 @@ One control step (`control_step`), whatever the plant, controller or allocator:
                reference that turns several times is tracked); sensor noise added from the
                pre-drawn block (the state the controller sees)
     reference  the pre-sampled reference row of step k (`tiltquad.references.sample_block`)
+    govern     the reference governor (`tiltquad.resilience.governor`; none: the reference as
+               it is): the row the controller tracks and the log records
     control    the controller's update: a compiled step (AFTNC, ANC) or a Python controller
                called through a `tiltquad._native.Callback`
     record     the log row and the exit checks (a non-finite state or command, a runaway
@@ -15,10 +17,14 @@ One control step (`control_step`), whatever the plant, controller or allocator:
                cut; or, without an allocator, the wrench as it is; the command to the plant
     physics    the plant's control period (`tiltquad.plants.kernels.advance`); not after the
                last step of the flight, whose row and command are logged
+    detect     the fault detector (`tiltquad.resilience.detector`; none: nothing), which stops
+               the loop (DETECTED) when it finds a rotor that lost its thrust, so that the
+               flight tells the allocator
 
 Every component is a typed state (a NamedTuple of its arrays) and the stages dispatch on its
 type at compile time: `tiltquad.plants.kernels` (the plants), `tiltquad.control.kernels` (the
-controllers), `tiltquad.sim.actuation` (the allocation stage). `tiltquad.sim.flight`
+controllers), `tiltquad.sim.actuation` (the allocation stage), `tiltquad.resilience.governor`
+and `tiltquad.resilience.detector` (None: no such stage). `tiltquad.sim.flight`
 drives `fly` from Python between the steps where something happens outside the loop (a fault,
 a ring-buffer wrap, a reference or noise block, a hook); run one step at a time it is the
 step-by-step path, the same code.
@@ -40,6 +46,8 @@ from .. import frames
 from ..control.kernels import update
 from ..plants.kernels import OK as PLANT_OK
 from ..plants.kernels import advance, log_command, log_row, read_state, touching_floor
+from ..resilience.detector import detect
+from ..resilience.governor import govern, governed
 from .actuation import act
 
 #: Why `fly` returned (``LoopKernel.info[0]``; ``info[1]`` is the step k it stopped at).
@@ -52,6 +60,7 @@ FLOOR = 5  #: a vehicle geom touches the floor
 PLANT_FAILED = 6  #: the physics step failed (info[2]: status, info[3]: physics step)
 CALLBACK = 7  #: a Python component raised (the caller re-raises it)
 COMMAND_REFUSED = 8  #: the plant refused a command (not finite)
+DETECTED = 9  #: the detector declared a rotor lost after step k's physics (resume at k + 1)
 
 #: Scalars of the loop (a structured array of one record).
 LOOP_STATE = np.dtype([
@@ -156,14 +165,17 @@ def record(j, lk, ref, log):
 
 
 @njit(cache=True, inline="always")  # compiled once, as part of `fly`
-def control_step(k, pk, ck, ak, lk, log, plog):
+def control_step(k, pk, ck, ak, gk, dk, lk, log, plog):
     """Control step k (module docstring). Returns CONTINUE or why the loop must stop."""
     s = lk.scalars[0]
     measure(k, pk, lk)
-    ref = lk.ref[k - s.block0]
+    j = k - s.base
+    mission = lk.ref[k - s.block0]
+    if govern(gk, k, j, lk, ak, mission) != 0:
+        return CALLBACK
+    ref = governed(gk, mission)
     if update(ck, k, lk.seen, ref, lk.wrench, lk.signals) != 0:
         return CALLBACK
-    j = k - s.base
     code = record(j, lk, ref, log)
     log_row(pk, plog, j)
     if code != CONTINUE:
@@ -180,18 +192,21 @@ def control_step(k, pk, ck, ak, lk, log, plog):
     if status != PLANT_OK:
         lk.info[2], lk.info[3] = status, sub
         return PLANT_FAILED
+    if detect(dk, pk, j) != 0:
+        return DETECTED
     return CONTINUE
 
 
 @njit(cache=True)
-def fly(k0, k1, pk, ck, ak, lk, log, plog):
+def fly(k0, k1, pk, ck, ak, gk, dk, lk, log, plog):
     """Control steps k0 ... k1 - 1 on the plant ``pk`` with the controller ``ck``, the
-    allocator ``ak`` (None: the wrench goes to the plant as it is), the loop state ``lk``, the
-    log columns ``log`` and the plant's log columns ``plog`` (None for a plant without
-    any). Returns the reason it stopped (CONTINUE when every step ran); ``lk.info`` holds
-    [reason, step, detail, detail]."""
+    allocator ``ak`` (None: the wrench goes to the plant as it is), the governor ``gk`` and
+    the detector ``dk`` (None: none), the loop state ``lk``, the log columns ``log`` and the
+    plant's log columns ``plog`` (None for a plant without any). Returns the reason it
+    stopped (CONTINUE when every step ran); ``lk.info`` holds [reason, step, detail,
+    detail]."""
     for k in range(k0, k1):
-        code = control_step(k, pk, ck, ak, lk, log, plog)
+        code = control_step(k, pk, ck, ak, gk, dk, lk, log, plog)
         if code != CONTINUE:
             lk.info[0], lk.info[1] = code, k
             return code
