@@ -1,6 +1,7 @@
 """tiltquad benchmarks: medians and ratios measured in one run, on this machine.
 
-    python scripts/bench.py [--only flights,estimator,integrator,allocation,rerun,video]
+    python scripts/bench.py [--only flights,breakdown,estimator,integrator,allocation,rerun,
+                             video,cli]
                             [--duration 20]
 
 * flights: the 20 s MuJoCo flights through the allocator (AFTNC, ANC, the Python PD
@@ -8,10 +9,14 @@
   beside the bare physics floor of the same model (as many mj_step calls of the plant's model
   in a plain loop) and their ratio; the paper-plant flights; the loop one step per call
   against many.
+* breakdown: where a MuJoCo control step goes (AFTNC and ANC): the controller, the QP
+  allocations, the plant's physics step and the rest, each timed on its own over the same
+  flight, beside the flight's wall time per step and the bare mj_step.
 * estimator: per-step cost of the rotational estimation scheme (P1 is 1536 x 1536), fast
   (low-rank) against dense, replaying the same recorded inputs from a real flight.
 * integrator: the MuJoCo flights with the model's RK4 and with MuJoCo's implicitfast
-  integrator: wall time and how far the flight moves.
+  integrator (``MujocoPlant(integrator=...)``): wall time beside each integrator's physics
+  floor, and how far the flight moves.
 * allocation: median and p99 per call of the allocator's fast path and QP path
   (scripts/bench_allocation.py).
 * rerun: wall time of writing the Rerun log (tiltquad.rerun_log.write_rrd) of the 20 s
@@ -41,8 +46,8 @@ from tiltquad.control import make_controller
 from tiltquad.estimation import DenseScheme, LowRankScheme
 from tiltquad.model import load_model, vehicle_params
 from tiltquad.plants import PaperPlant
-from tiltquad.sim import simulate
 from tiltquad.references import PAPER_REFERENCE
+from tiltquad.sim import simulate
 
 
 def _recorded_inputs(steps: int):
@@ -117,16 +122,18 @@ def bench_estimator(steps: int = 1500, skip: int = 500) -> None:
           f"{statistics.median(means):.1f})")
 
 
-def physics_floor(plant, steps: int, repeats: int = 3) -> float:
+def physics_floor(plant, steps: int, repeats: int = 3, contacts: bool = True) -> float:
     """The bare physics floor of a MuJoCo flight of ``steps`` control steps: as many
-    ``mujoco.mj_step`` calls of the plant's own model (the physics-only twin, contacts as the
-    model has them) in a plain Python loop, from the hover state; median wall time, s."""
+    ``mujoco.mj_step`` calls of the plant's own model (the physics-only twin; contacts as the
+    model has them, or contact detection off with ``contacts=False``) in a plain Python loop,
+    from the hover state; median wall time, s."""
     import mujoco
 
     m = plant.model
     d = mujoco.MjData(m)
     flags = m.opt.disableflags
-    m.opt.disableflags = flags & ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    bit = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    m.opt.disableflags = (flags & ~bit) if contacts else (flags | bit)
     n = steps * plant.n_substeps
     walls = []
     try:
@@ -202,24 +209,111 @@ def bench_flights(duration: float, repeats: int = 3) -> None:
           f"{walls['AFTNC, sensor noise 0.002, 0.005'] / walls['AFTNC, paper reference']:.3f}x")
     params = vehicle_params(load_model())
     for name in ("aftnc", "anc"):
-        wall, log, _ = _flight(lambda: PaperPlant(params), lambda p: make_controller(name, params),
+        wall, log, _ = _flight(lambda: PaperPlant(params),
+                               lambda p, n=name: make_controller(n, params),
                                duration, repeats, kw={})
         print(f"{name.upper() + ', the paper plant':40s} wall {wall:6.2f} s  "
               f"{duration / wall:6.1f}x real time  ({log.t.size / wall / 1e3:.0f} k steps/s)")
     for name in ("aftnc", "anc"):
-        one, _, _ = _flight(MujocoPlant, lambda p: make_controller(name, p.params), 2.0, 1,
+        one, _, _ = _flight(MujocoPlant, lambda p, n=name: make_controller(n, p.params), 2.0, 1,
                             kw=through_allocator(compiled=False))
-        many, _, _ = _flight(MujocoPlant, lambda p: make_controller(name, p.params), 2.0, 1,
+        many, _, _ = _flight(MujocoPlant, lambda p, n=name: make_controller(n, p.params), 2.0, 1,
                              kw=through_allocator())
         print(f"{name.upper()}, 2 s, the loop one step per call (compiled=False) / many: "
               f"{one / many:.2f}x")
+
+
+def bench_breakdown(duration: float, repeats: int = 3) -> None:
+    """Where a MuJoCo flight's control step goes: each stage timed on its own over the same
+    flight (medians of ``repeats``), beside the flight's wall time per step. The controller
+    replays the flight's measured states and reference rows through its compiled update; the
+    QP path is timed inside the flight (the Python allocator's calls); the physics is the
+    plant's own step (forces, inertia, rotor thrusts, mj_step with contacts gated, state
+    read-back) from hover, and the bare mj_step of its model with contact detection off; the
+    rest (measurement, reference, layer-1 allocation, actuator commands, log rows, the loop
+    and its callbacks) is what remains."""
+    from numba import njit
+
+    from tiltquad import frames
+    from tiltquad.allocation import Allocator
+    from tiltquad.control.kernels import update
+    from tiltquad.plants import MujocoPlant
+    from tiltquad.plants.kernels import advance
+    from tiltquad.references import sample_block
+
+    @njit
+    def controller_steps(ck, seen, refs, wrench, signals):
+        for k in range(seen.shape[0]):
+            update(ck, k, seen[k], refs[k], wrench, signals)
+
+    @njit
+    def physics_steps(pk, n):
+        for _ in range(n):
+            advance(pk)
+
+    print(f"== per control step, the {duration:g} s MuJoCo flights (median of {repeats}) ==")
+    for name in ("aftnc", "anc"):
+        rows = {k: [] for k in ("flight", "controller", "qp", "physics", "mj_step")}
+        qp_calls = 0
+        for _ in range(repeats):
+            plant = MujocoPlant()
+            allocator = Allocator(plant.model)
+            spent = [0.0, 0]
+            inner = allocator.allocate
+
+            def timed(*args, _inner=inner, _spent=spent, **kw):
+                t0 = time.perf_counter()
+                try:
+                    return _inner(*args, **kw)
+                finally:
+                    _spent[0] += time.perf_counter() - t0
+                    _spent[1] += 1
+
+            allocator.allocate = timed
+            log = simulate(plant, make_controller(name, plant.params), duration,
+                           allocator=allocator)
+            n = log.t.size
+            rows["flight"].append(log.wall_s / n)
+            rows["qp"].append(spent[0] / n)
+            qp_calls = spent[1]
+
+            ctrl = make_controller(name, plant.params)
+            ctrl.reset()
+            omega = np.einsum("nij,nj->ni", np.array([frames.r1(e) for e in log.eta]),
+                              log.eta_dot)
+            seen = np.ascontiguousarray(np.hstack([log.xi, log.xi_dot, log.eta, log.eta_dot,
+                                                   omega]))
+            refs = sample_block(PAPER_REFERENCE, log.t)
+            wrench = np.zeros(6)
+            signals = np.zeros(sum(ctrl.signal_widths.values()))
+            controller_steps(ctrl.kernel, seen[:5], refs[:5], wrench, signals)  # compile
+            ctrl = make_controller(name, plant.params)
+            ctrl.reset()
+            t0 = time.perf_counter()
+            controller_steps(ctrl.kernel, seen, refs, wrench, signals)
+            rows["controller"].append((time.perf_counter() - t0) / n)
+
+            hover = MujocoPlant()
+            hover.step(hover.hover_command())
+            physics_steps(hover.kernel, 5)
+            t0 = time.perf_counter()
+            physics_steps(hover.kernel, n)
+            rows["physics"].append((time.perf_counter() - t0) / n)
+        rows["mj_step"] = [physics_floor(MujocoPlant(), n, repeats, contacts=False) / n]
+        us = {k: statistics.median(v) * 1e6 for k, v in rows.items()}
+        rest = us["flight"] - us["controller"] - us["qp"] - us["physics"]
+        print(f"{name.upper():6s} flight {us['flight']:6.1f} us = controller "
+              f"{us['controller']:5.1f} + QP allocations {us['qp']:5.1f} ({qp_calls} calls, "
+              f"{us['qp'] * n / max(qp_calls, 1):.0f} us each) + physics {us['physics']:5.1f} "
+              f"(bare mj_step, no contact detection, {us['mj_step']:.1f}) + the rest "
+              f"{rest:5.1f}")
 
 
 def _user_figure8():
     """The figure-eight as a user writes it (numpy functions of t), as tests/test_loop.py."""
     import math
 
-    from tiltquad.references import RefSample, ReferenceSample
+    from tiltquad.references import ReferenceSample, RefSample
 
     class UserFigure8:
         def __call__(self, t):
@@ -237,35 +331,40 @@ def _user_figure8():
 
 
 def bench_integrator(duration: float) -> None:
-    """The 20 s MuJoCo flights with the model's RK4 against MuJoCo's implicitfast integrator
-    at the same 1 ms step: wall time (with the Rerun log) and how far the flight moves."""
+    """The 20 s MuJoCo flights stepped with the model's RK4 and with MuJoCo's implicitfast at
+    the same 1 ms step (``MujocoPlant(integrator=...)``): each flight's wall time (with its
+    Rerun log) beside the physics floor of the same integrator, and how far the flight moves
+    from the RK4 one."""
     import tempfile
     from pathlib import Path
-
-    import mujoco
 
     from tiltquad.allocation import Allocator
     from tiltquad.plants import MujocoPlant
     from tiltquad.rerun_log import write_rrd
 
-    print(f"== MuJoCo integrator, {duration:g} s flight with the Rerun log: RK4 (the model's) "
-          "against implicitfast ==")
+    steps = int(round(duration / 1e-3))
+    print(f"== MuJoCo integrator, {duration:g} s flights with their Rerun logs: RK4 (the "
+          "model's) against implicitfast ==")
+    floors = {name: physics_floor(MujocoPlant(integrator=name), steps)
+              for name in ("rk4", "implicitfast")}
+    for name, floor in floors.items():
+        print(f"physics floor, {name:12s} {floor:6.3f} s ({floor / steps * 1e6:.1f} us a step)")
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("aftnc", "anc"):
+        for controller in ("aftnc", "anc"):
             logs = {}
-            for integrator in ("RK4", "IMPLICITFAST"):
-                plant = MujocoPlant()
-                plant.model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator}")
+            for integrator in ("rk4", "implicitfast"):
+                plant = MujocoPlant(integrator=integrator)
                 start = time.perf_counter()
-                log = simulate(plant, make_controller(name, plant.params), duration,
+                log = simulate(plant, make_controller(controller, plant.params), duration,
                                allocator=Allocator(plant.model), plant_name="mujoco")
-                write_rrd(log, Path(tmp) / f"{name}.rrd", geometry=plant.geometry)
+                write_rrd(log, Path(tmp) / f"{controller}.rrd", geometry=plant.geometry)
                 wall = time.perf_counter() - start
                 logs[integrator] = log
-                line = (f"{name:6s} {integrator:12s} wall {wall:5.2f} s   "
-                        f"{log.duration_s / wall:5.2f}x real time (flight {log.wall_s:.2f} s)")
-                if integrator != "RK4":
-                    ref = logs["RK4"]
+                line = (f"{controller:6s} {integrator:12s} wall {wall:5.2f} s "
+                        f"({wall / floors[integrator]:4.2f}x its floor; flight {log.wall_s:.2f} "
+                        f"s, {log.status})")
+                if integrator != "rk4":
+                    ref = logs["rk4"]
                     e0, x0 = ref.tracking_rms(5.0, duration)
                     e1, x1 = log.tracking_rms(5.0, duration)
                     rms = max(np.abs(e1 - e0).max(), np.abs(x1 - x0).max())
@@ -458,7 +557,8 @@ def bench_cli(repeats: int = 3, command: list[str] | None = None) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="flights,estimator,integrator,allocation,rerun")
+    parser.add_argument("--only",
+                        default="flights,breakdown,estimator,integrator,allocation,rerun")
     parser.add_argument("--duration", type=float, default=20.0)
     args = parser.parse_args()
     parts = set(args.only.split(","))
@@ -466,6 +566,8 @@ def main() -> None:
         bench_flights(args.duration)
     if "estimator" in parts:
         bench_estimator()
+    if "breakdown" in parts:
+        bench_breakdown(args.duration)
     if "integrator" in parts:
         bench_integrator(args.duration)
     if "allocation" in parts:

@@ -73,3 +73,14 @@ def test_recording_imports_rerun_and_reading_it_back_no_flight_library(tmp_path)
     r = _run(["inspect", str(rrd)])
     assert r["code"] == 0 and "steps" in r["out"], r["err"]
     assert r["loaded"] == ["rerun"]
+
+
+def test_the_command_line_names_match_the_package():
+    """The names ``--help`` lists without importing MuJoCo are the package's own."""
+    from tiltquad.cli import common
+    from tiltquad.model import INTEGRATORS, VARIANTS
+    from tiltquad.references import REFERENCES
+
+    assert common.VARIANT_NAMES == VARIANTS
+    assert common.INTEGRATOR_NAMES == INTEGRATORS
+    assert set(common.REFERENCE_NAMES) == set(REFERENCES)

@@ -128,6 +128,28 @@ def test_cross_check_with_substeps(massless_scene: mujoco.MjModel) -> None:
     assert worst["eta"] < TIGHT_ETA and worst["xi"] < TIGHT_XI
 
 
+@pytest.mark.parametrize("integrator, order", [("rk4", 2), ("implicitfast", 1)])
+def test_integrator_option_converges_at_its_order(integrator: str, order: int) -> None:
+    """``integrator=`` steps the model with that MuJoCo integrator: against the paper's model
+    (RK4, same step) the error falls as h^order when the physics step is halved (RK4's O(h^2)
+    is the plant's mid-step evaluation of damping and inertia; implicitfast is first order)."""
+    worst = []
+    for h in (1e-3, 5e-4):
+        model = load_model(variant="ideal", scene=True)
+        model.opt.timestep = h
+        plant = MujocoPlant(model, integrator=integrator)
+        assert plant.model.opt.integrator == getattr(mujoco.mjtIntegrator,
+                                                      f"mjINT_{integrator.upper()}")
+        worst.append(fly_both(plant, 1.0))
+    for key in ("eta", "xi"):
+        assert worst[0][key] / worst[1][key] == pytest.approx(2.0**order, rel=0.15), key
+
+
+def test_unknown_integrator_is_refused_before_loading() -> None:
+    with pytest.raises(ValueError, match="unknown integrator 'rk5'"):
+        MujocoPlant(integrator="rk5")
+
+
 # --------------------------------------------------------------------------------------------
 # Damping through xfrc_applied
 

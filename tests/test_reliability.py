@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -136,6 +137,10 @@ RULES = [
      "argument --lift-floor: --lift-floor must be >= 0 (0: off), got -0.5"),
     ("lift-floor-paper-plant", ["fly", "--plant", "paper", "--lift-floor", "1.1"],
      "--lift-floor needs the MuJoCo plant (the paper plant has no allocator)"),
+    ("integrator-unknown", ["fly", "--integrator", "rk5"],
+     "argument --integrator: invalid choice: 'rk5' (choose from 'rk4', 'implicitfast', "),
+    ("integrator-paper-plant", ["compare", "--plant", "paper", "--integrator", "euler"],
+     "--integrator needs the MuJoCo plant (the paper plant integrates eq. 3 with its own RK4"),
     ("fail-rotor-syntax", ["fly", "--fail-rotor", "2at10"],
      "argument --fail-rotor: expected I@T (rotor 1..4 @ time in s), e.g. 2@10, got '2at10'"),
     ("fail-rotor-range", ["fly", "--fail-rotor", "5@1"],
@@ -183,6 +188,21 @@ def test_bad_input_is_one_line_exit_2_before_any_work(argv, message, tmp_path, c
     assert "Traceback" not in err and out == ""
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         ["broken.xml", "other.xml"] + (["ro"] if ro.parent == tmp_path else []))
+
+
+@pytest.mark.parametrize("flag, expected", [([], "RK4"), (["--integrator", "implicitfast"],
+                                                           "IMPLICITFAST")])
+def test_integrator_reaches_the_plant(flag, expected, monkeypatch, capsys):
+    seen = {}
+
+    def spy(plant, controller, duration, **kwargs):
+        seen["integrator"] = plant.model.opt.integrator
+        raise KeyboardInterrupt  # stop here: only the setup is under test
+
+    monkeypatch.setattr(cli, "simulate", spy)
+    code, _, err = run_cli(["fly", "--controller", "anc"] + flag, capsys)
+    assert code == 130 and "interrupted" in err
+    assert seen["integrator"] == getattr(mujoco.mjtIntegrator, f"mjINT_{expected}")
 
 
 def test_valid_overrides_reach_the_controller(monkeypatch, capsys):

@@ -50,6 +50,26 @@ written (servos with speed and torque limits, spinning propellers, the lag on th
 ``"ideal"``, the paper's rigid body (massless tilt groups, no spin inertia, linear servos without
 limits, the lag on the thrust)."""
 
+INTEGRATORS = ("rk4", "implicitfast", "implicit", "euler")
+"""MuJoCo integrators a plant can step the model with (`set_integrator`): ``"rk4"``, the
+model's own (4th-order Runge-Kutta at 1 ms, what the accuracy checks of docs/model.md rest
+on), and MuJoCo's cheaper first-order ones (docs/model.md, "Integrator", gives what each costs
+in accuracy)."""
+
+
+def set_integrator(model: mujoco.MjModel, name: str) -> None:
+    """Make ``model`` step with the MuJoCo integrator ``name`` (one of `INTEGRATORS`), in place.
+    Raises ValueError naming an unknown integrator."""
+    if name not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {name!r}; choose one of {', '.join(INTEGRATORS)}")
+    model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{name.upper()}")
+
+
+def integrator_name(model: mujoco.MjModel) -> str:
+    """The name (one of `INTEGRATORS`) of the integrator ``model`` steps with."""
+    return mujoco.mjtIntegrator(int(model.opt.integrator)).name.removeprefix("mjINT_").lower()
+
+
 # Mass and principal inertia left on each tilt body of the ideal variant: small enough to be
 # negligible, large enough to keep MuJoCo's inertia checks and the mass matrix well defined.
 _TINY_MASS = 1e-6  # kg

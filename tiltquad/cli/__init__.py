@@ -45,6 +45,7 @@ from .common import (
     FAULT_LIFT_FLOOR,
     GAIN_GROUPS,
     GAIN_NAMES,
+    INTEGRATOR_NAMES,
     PLANTS,
     REFERENCE_NAMES,
     TERMINATE_REQUESTED,
@@ -119,6 +120,9 @@ def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool) -> None
                    help="MuJoCo plant: the realistic vehicle (default: servos with speed and "
                         "torque limits, spinning propellers) or the ideal one (massless tilt "
                         "groups, ideal servos)")
+    p.add_argument("--integrator", choices=INTEGRATOR_NAMES, default=None,
+                   help="MuJoCo plant: the physics integrator (default rk4, the model's; "
+                        "implicitfast is cheaper and less accurate: docs/model.md)")
     p.add_argument("--duration", type=duration, default=20.0, metavar="S",
                    help="simulated time, s (default 20)")
     p.add_argument("--dt", type=seconds("--dt"), default=1e-3, metavar="S",

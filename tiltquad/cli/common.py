@@ -25,6 +25,8 @@ PLANTS = ("mujoco", "paper")
 REFERENCE_NAMES = ("paper", "hover", "figure8", "yaw-spin")
 #: ``--variant`` names (`tiltquad.model.VARIANTS`).
 VARIANT_NAMES = ("realistic", "ideal")
+#: ``--integrator`` names (`tiltquad.model.INTEGRATORS`; kept here so ``--help`` needs no MuJoCo).
+INTEGRATOR_NAMES = ("rk4", "implicitfast", "implicit", "euler")
 EXIT_COMPLETED, EXIT_STOPPED, EXIT_USAGE, EXIT_FAILED = 0, 1, 2, 3
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a program killed by it
 #: Gain groups of ``--gain GROUP.NAME=VALUE``: the rotational (Table 1) and translational

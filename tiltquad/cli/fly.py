@@ -45,19 +45,24 @@ def _load_model(path: Path | None, *, scene: bool, variant: str | None = None):
 
 
 def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3,
-               lift_floor: float | None = None, variant: str | None = None):
+               lift_floor: float | None = None, variant: str | None = None,
+               integrator: str | None = None):
     """The plant called ``name`` ('mujoco' or 'paper') and its allocator (None for 'paper'),
     with a lift floor of ``lift_floor`` times the vehicle's weight (0 or None: none). Mass, inertia
     and every actuator number come from the compiled MuJoCo model (``model``: an MJCF file;
     default the package's) of ``variant`` (`tiltquad.model.VARIANTS`; None: the realistic
-    vehicle). Raises UsageError for an unknown name, a missing or invalid model, a control
-    period ``dt`` that is not a multiple of the physics step, or a lift floor or a variant on
+    vehicle), stepped with ``integrator`` (`tiltquad.model.INTEGRATORS`; None: the model's).
+    Raises UsageError for an unknown name, a missing or invalid model, a control period ``dt``
+    that is not a multiple of the physics step, or a lift floor, a variant or an integrator on
     the paper plant."""
     if name not in PLANTS:
         raise UsageError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")
     if name == "paper" and variant is not None:
         raise UsageError("--variant needs the MuJoCo plant (the paper plant is the rigid-body "
                          "model of eq. 3)")
+    if name == "paper" and integrator is not None:
+        raise UsageError("--integrator needs the MuJoCo plant (the paper plant integrates eq. 3 "
+                         "with its own RK4 step)")
     mj_model = _load_model(model, scene=name == "mujoco", variant=variant)
     if name == "paper":
         if lift_floor is not None:
@@ -80,7 +85,7 @@ def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3,
         raise UsageError(f"--dt {dt:g} s must be a positive integer multiple of the model's "
                          f"physics step {h:g} s")
     try:
-        plant = MujocoPlant(model=mj_model, dt=dt, physics_only=True)
+        plant = MujocoPlant(model=mj_model, dt=dt, physics_only=True, integrator=integrator)
         weight = plant.params.mass * math.hypot(*plant.params.gravity)
         return plant, Allocator(plant.model, lift_floor=(lift_floor or 0.0) * weight or None)
     except ValueError as exc:  # e.g. a model without the tiltquad's rotors or free joint
@@ -126,7 +131,8 @@ def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
     if floor is None and getattr(args, "fail_rotor", None) and args.plant == "mujoco":
         floor = FAULT_LIFT_FLOOR  # the default with a rotor failure; none otherwise
     plant, allocator = make_plant(args.plant, model=args.model, dt=args.dt, lift_floor=floor,
-                                  variant=getattr(args, "variant", None))
+                                  variant=getattr(args, "variant", None),
+                                  integrator=getattr(args, "integrator", None))
     reference = make_reference(getattr(args, "reference", "paper"))
     try:  # too short for one step, or a log too big for this machine
         log_rows(args.duration, plant.dt, getattr(args, "log_window", None))

@@ -75,9 +75,11 @@ from .._native import (
 )
 from ..model import (
     CORE_BODY,
+    INTEGRATORS,
     load_model,
     physics_model,
     rotor_geometry,
+    set_integrator,
     thrust_vectors_from_angles,
     vehicle_params,
     wrench_map,
@@ -249,6 +251,10 @@ class MujocoPlant:
         gate_contacts: detect contacts only in physics steps where the vehicle can reach a
             floor plane (default; `forward`). False keeps contact detection on in every step
             (same trajectory, slower: for checks).
+        integrator: the MuJoCo integrator ``model`` steps with (`tiltquad.model.INTEGRATORS`):
+            None (default) keeps the model's own, RK4 at 1 ms for the package's models;
+            ``"implicitfast"`` (or ``"implicit"``, ``"euler"``) trades accuracy for a cheaper
+            physics step (docs/model.md, "Integrator"). Set on the model the plant steps.
 
     Attributes:
         dt: control period, s.
@@ -280,7 +286,8 @@ class MujocoPlant:
         ValueError: ``xi0`` or ``eta0`` is not of shape (3,) or not finite (before anything
             is loaded); dt is not a positive integer multiple of the timestep (the message
             names both); ``model`` given together with ``massless_tilt=True`` (``scene`` is
-            ignored then); the model has no free joint on the core; the inertia varies but the
+            ignored then); ``integrator`` is not one of `tiltquad.model.INTEGRATORS` (before
+            anything is loaded); the model has no free joint on the core; the inertia varies but the
             core body's inertia is not diagonal in its frame or the body is "simple" (runtime
             inertia writes ignored).
     """
@@ -299,7 +306,11 @@ class MujocoPlant:
         strict: bool = False,
         physics_only: bool | None = None,
         gate_contacts: bool = True,
+        integrator: str | None = None,
     ) -> None:
+        if integrator is not None and integrator not in INTEGRATORS:
+            raise ValueError(
+                f"unknown integrator {integrator!r}; choose one of {', '.join(INTEGRATORS)}")
         if model is not None and not isinstance(model, mujoco.MjModel):
             raise TypeError(
                 f"model must be a mujoco.MjModel or None, got {type(model).__name__} {model!r}; "
@@ -323,6 +334,8 @@ class MujocoPlant:
             # computes them on the complete model).
             twin.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         self.model = m = twin if twin is not None else model
+        if integrator is not None:
+            set_integrator(m, integrator)
         self.data = d = mujoco.MjData(m)
         self._render_data: mujoco.MjData | None = None
         self.uncertainty = unc = uncertainty if uncertainty is not None else Uncertainty()
