@@ -5,7 +5,7 @@
 The vehicle is fully actuated, so position and attitude are two decoupled PD loops: a world
 force from the position error (plus the weight) and a body torque from the attitude error. The
 flight loop, the allocator, the log, the metrics and the .rrd are the package's, exactly as for
-the built-in controllers; this file is only the controller (docs/control.md, "Your own
+the built-in controllers; this file is only the controller (docs/flight-loop.md, "Your own
 controller").
 """
 
@@ -59,8 +59,11 @@ def main():
     write_rrd(log, args.rrd, plant.geometry)
     metrics = flight_metrics(log)
     print(f"{log.status}: {args.duration:g} s in {log.wall_s:.2f} s, written to {args.rrd}")
-    print("rms_xi_2_5 (m):   ", np.round(metrics["rms_xi_2_5"], 4).tolist())
-    print("rms_eta_2_5 (rad):", np.round(metrics["rms_eta_2_5"], 4).tolist())
+    for key, unit in (("rms_xi_2_5", "m"), ("rms_eta_2_5", "rad"), ("rms_xi_5_20", "m"),
+                      ("rms_eta_5_20", "rad")):
+        value = metrics[key]  # None when the flight does not cover the window
+        shown = "-" if value is None else np.round(value, 5).tolist()
+        print(f"{key + ' (' + unit + '):':20s} {shown}")
 
 
 if __name__ == "__main__":

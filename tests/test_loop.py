@@ -2,6 +2,9 @@
 faults, one compiled step whether it runs many steps a call or one."""
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -244,3 +247,21 @@ def test_a_reference_with_wrong_shapes_is_refused():
 
     with pytest.raises(ValueError, match="shape"):
         simulate(PaperPlant(PARAMS), make_controller("anc", PARAMS), 0.1, reference=Bad())
+
+
+def test_the_example_controller_runs_as_a_script(tmp_path):
+    """examples/pd_controller.py as a user runs it: it flies, writes a valid .rrd and prints
+    its metrics, which are those of a converged PD loop on the figure-eight."""
+    example = Path(__file__).resolve().parents[1] / "examples" / "pd_controller.py"
+    rrd = tmp_path / "pd.rrd"
+    run = subprocess.run([sys.executable, str(example), "--duration", "5", "--rrd", str(rrd)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.startswith("completed: 5 s in "), run.stdout
+    line = next(ln for ln in run.stdout.splitlines() if ln.startswith("rms_xi_2_5"))
+    rms = [float(v) for v in line.split(":", 1)[1].strip().strip("[]").split(",")]
+    assert len(rms) == 3 and max(rms) < 0.02  # m: 2 % of the 1 m figure-eight, settled
+    rerun = Path(sys.executable).with_name("rerun")
+    verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
+                            text=True)
+    assert verify.returncode == 0, verify.stderr
