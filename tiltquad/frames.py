@@ -1,7 +1,7 @@
 """Frames and rigid-body kinematics of the paper's model (Sect. 2).
 
 Implements eq. (1) R_E2B, eq. (2) R1 and its inverse, the inertia matrix J(eta) = R1^T I_v R1
-of eq. (3) and its Coriolis matrix C(eta, eta_dot) in Christoffel form (docs/equations.md, open
+of eq. (3) and its Coriolis matrix C(eta, eta_dot) in Christoffel form (docs/paper.md, open
 point 1: the paper's Appendix A matrix gives the right vector C eta_dot but breaks Property 1;
 the Christoffel form used here makes J_dot - 2C skew-symmetric). Also the quaternion <-> ZYX
 Euler conversions at the MuJoCo boundary (quaternions w, x, y, z) and the quaternion product.
@@ -94,7 +94,7 @@ def r1_dot_times_into(eta, eta_dot, out):
 
 @njit(cache=True)
 def body_torque_into(eta, tau, out):
-    """The body torque tau_b = R1(eta)^-T tau of a generalised torque tau (docs/equations.md,
+    """The body torque tau_b = R1(eta)^-T tau of a generalised torque tau (docs/paper.md,
     open point 3), into out (3,), N m; singular at |theta| = pi/2."""
     r = np.empty((3, 3))
     r1_inv_into(eta, r)

@@ -2,7 +2,7 @@
 
 Every physical constant lives once, in ``models/tiltquad.xml``; this module reads them from the
 compiled ``mujoco.MjModel``. It implements the vehicle of the paper's Sect. 2 / Fig. 1
-(docs/equations.md, section 7; the chosen numbers in docs/model.md) and the constant wrench map
+(docs/paper.md, section 7; the chosen numbers in docs/model.md) and the constant wrench map
 of docs/allocation.md:
 
     w = [u; tau_b] = A f,   A = [A_1 ... A_n] (6 x 3n),

@@ -2,7 +2,7 @@
 
 g(X) = W^T S(X) + eps with S(X) = [s_1(X) ... s_m(X)]^T and
 s_i(X) = exp(-(X - mu_i)^T (X - mu_i) / sigma_i^2): the width enters as sigma^2, with no
-factor 2 (Open point 7 of docs/equations.md).
+factor 2 (Open point 7 of docs/paper.md).
 
 Layout (Open point 7; the paper gives only the node counts): each network normalises its input
 box [lo, hi] to [-1, 1]^d and places its m centres on a scrambled Halton sequence in that cube

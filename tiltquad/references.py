@@ -23,7 +23,7 @@ The library:
 
 * `PAPER_REFERENCE` (Sect. 4): eta_d(t) = [cos(t - 1), cos t, cos t + 0.5] rad and
   xi_d(t) = [cos(t - 0.8), cos t, cos t + 0.3] m, read in the z-up world frame
-  (docs/equations.md, open point 2);
+  (docs/paper.md, open point 2);
 * `Hover`: a constant pose;
 * `Figure8`: a figure-eight (Lissajous 1:2) in a horizontal plane at a fixed yaw;
 * `YawSpin`: a constant yaw rate about a fixed position (the yaw reference grows past +-pi: the

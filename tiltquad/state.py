@@ -71,7 +71,7 @@ class VehicleParams:
     @property
     def weight(self) -> np.ndarray:
         """The gravity force F_g = m_v g in the world frame, shape (3,), N (Open point 2,
-        docs/equations.md)."""
+        docs/paper.md)."""
         return self.mass * self.gravity
 
 

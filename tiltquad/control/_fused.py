@@ -8,7 +8,7 @@ equations below; `tiltquad.control.aftnc` and `tiltquad.control.anc` build the s
 them (and so does the flight loop, `sixdof_update`), and `tests/reference_controllers.py` is an
 independent numpy transcription of the paper the tests compare them with.
 
-Equations (docs/equations.md): the backstepping errors, virtual controls (19) / (42) with exact
+Equations (docs/paper.md): the backstepping errors, virtual controls (19) / (42) with exact
 derivatives (Open point 4) and the integrals chi (20) / (42) (trapezoidal rule) in `backstep`; the
 finite-time terms of (30) / (48) in `finite_time_terms`; AFTNC's regressors (24)-(25), (44), filters
 (27), (45) and control laws (30), (48) in `aftnc_rot_pre/post`, `aftnc_tra_pre/post` around the

@@ -5,7 +5,7 @@ filters (27), the estimation-error-based scheme (28)-(29) and the control and ad
 Translational subsystem: (42)-(48) likewise. The arithmetic of a step is compiled
 (`tiltquad.control._fused`); these classes hold its state.
 
-Filter starts (Open point 6 of docs/equations.md): the filtered S11 derivative is formed as
+Filter starts (Open point 6 of docs/paper.md): the filtered S11 derivative is formed as
 (S11 - S11f)/l1 with S11f(0) = S11(z(0)), and the filtered e2 derivative as (e2 - e2f)/l2 with
 e2f(0) = e2(0), so both equal the zero-started filters of S11_dot and e2_dot that the
 derivation assumes, instead of a spurious 1/l-sized start. All other filters start at 0 as in

@@ -1,7 +1,7 @@
 """Pieces shared by the AFTNC (Sect. 3.3-3.4) and ANC (49)-(50) controllers: the RBF layouts
 of S11, S12, S13 (rotational) and S2 (translational), the floor of the signed-power
 derivative, and the result objects (the virtual controls and sig^k are in `control._fused`).
-The equations and the open points cited here are in docs/equations.md.
+The equations and the open points cited here are in docs/paper.md.
 
 Virtual-control derivatives (Open point 4): alpha_dot is computed exactly from the measured
 rates and the reference's analytic second derivative,
@@ -21,7 +21,7 @@ left out of the rotational inputs because J, C and tau_f do not depend on it:
 Centres are scrambled Halton points with a different seed per network (so S11, S12, S13 are
 different functions and the blocks of S1 cannot be linearly dependent by construction), widths
 equal to the mean nearest-neighbour spacing (`tiltquad.rbf`). The boxes cover the paper's
-scenario with margin (docs/equations.md, "RBF layout", lists them and the ranges a flight
+scenario with margin (docs/paper.md, "RBF layout", lists them and the ranges a flight
 meets).
 """
 

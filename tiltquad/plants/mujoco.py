@@ -8,7 +8,7 @@ cross-check of docs/model.md):
 * aerodynamic damping, through ``data.xfrc_applied`` on the core body (world frame, at its centre
   of mass ``xipos``): the body-frame torque tau_f^b = -g(t) |omega_b| omega_b turned to the world
   frame, and the world-frame force F_f = -d(t) |xi_dot| xi_dot (Open point 3 of
-  docs/equations.md);
+  docs/paper.md);
 * the time-varying inertia of Table 1, written to ``model.body_inertia`` of the core before every
   physics step (frozen inertia, Open point 9): core = I_v(t) - (I_v(0) - I_core(0)), so that the
   whole vehicle's inertia at zero tilt is I_v(t) with or without massive rotor groups.

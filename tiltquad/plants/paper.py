@@ -5,7 +5,7 @@ coupled through R_E2B(eta):
     m_v xi_ddot = R_E2B^T u + F_g + F_f
 
 with the time-varying inertia and damping of Tables 1 and 2 (`tiltquad.uncertainty`; the
-equations and the open points cited here are in docs/equations.md):
+equations and the open points cited here are in docs/paper.md):
 
 * tau_f^b = -g(t) |omega_b| omega_b is a body-frame damping torque on the body rates, so its
   generalised form is R1^T tau_f^b like the control torque (Open point 3); the paper adds its
