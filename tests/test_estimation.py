@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tiltquad.control import make_controller
-from tiltquad.estimation import DenseScheme, FirstOrderFilter, LowRankScheme
+from tiltquad.estimation import RANK_RTOL, DenseScheme, FirstOrderFilter, LowRankScheme
 from tiltquad.plants import PaperPlant
 from tiltquad.references import PAPER_REFERENCE
 from tiltquad.state import VehicleParams
@@ -98,7 +98,17 @@ def test_fast_scheme_matches_dense_on_a_real_run(subsystem):
     assert fast.weight_norm() == pytest.approx(dense.weight_norm(), rel=1e-9)
     ef, ed = fast.excitation(), dense.excitation()
     assert ef.lambda_max == pytest.approx(ed.lambda_max, rel=1e-9)
-    assert ef.rank == ed.rank
+    # The excited rank counts eigenvalues above RANK_RTOL lambda_max. Two eigensolvers on
+    # different matrices of size n may place an eigenvalue near that threshold on either side
+    # of it (their error is ~ n eps lambda_max, 3.4e-13 lambda_max for n = 1536): the fast
+    # rank must count every eigenvalue of the dense P clearly above the threshold and none
+    # clearly below it (a band of half the threshold each way).
+    eig = np.linalg.eigvalsh(dense.dense_p())
+    threshold = RANK_RTOL * ed.lambda_max
+    lowest = int(np.count_nonzero(eig > 1.5 * threshold))
+    highest = int(np.count_nonzero(eig > 0.5 * threshold))
+    assert lowest <= ef.rank <= highest, (lowest, ef.rank, highest)
+    assert lowest <= ed.rank <= highest
     # Open point 8: P1 is numerically rank deficient with the paper's parameters.
     assert ed.rank < 20 and ed.lambda_min == 0.0
     np.testing.assert_allclose(fast.dense_p(), dense.dense_p(), atol=1e-12 * ed.lambda_max)

@@ -299,8 +299,8 @@ def physics_model(model: mujoco.MjModel) -> mujoco.MjModel | None:
     kept keep their order (contacts come out in the same order). Mass and inertia are
     explicit (every geom has mass 0), the statistics (``stat``) and ``dof_length`` (sleeping
     only; computed from geom sizes) are copied from ``model``; every other array of the twin
-    is checked equal to the model's, the kept geoms' rows included. The twin then steps
-    bit-identically (tests/test_mujoco_plant.py).
+    is checked equal to the model's, the kept geoms' rows included. The twin then steps as
+    the model does (the same arithmetic; tests/test_mujoco_plant.py).
 
     Args:
         model: a compiled tiltquad model.
