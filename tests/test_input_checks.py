@@ -74,7 +74,8 @@ def test_paper_plant_rejects_initial_pose_of_wrong_shape(name: str, bad: object)
 
 
 @pytest.mark.parametrize("name", ["xi0", "eta0"])
-@pytest.mark.parametrize("bad", NOT_REAL, ids=lambda v: type(v[0]).__name__ if isinstance(v, list) else repr(v))
+@pytest.mark.parametrize(
+    "bad", NOT_REAL, ids=lambda v: type(v[0]).__name__ if isinstance(v, list) else repr(v))
 def test_paper_plant_rejects_initial_pose_that_is_not_real(name: str, bad: object) -> None:
     with pytest.raises(TypeError, match=f"^{name} must be 3 real numbers, got ") as err:
         PaperPlant(PARAMS, **{name: bad})

@@ -41,10 +41,10 @@ class _Hold:
         pass
 
     def update(self, state: Any, reference: Any) -> Any:
+        import numpy as np
+
         from .frames import rot_e2b
         from .state import Wrench
-
-        import numpy as np
 
         weight = -self.params.mass * self.params.gravity
         return Wrench(rot_e2b(state.eta) @ weight, np.zeros(3))
