@@ -194,6 +194,8 @@ def bench_flights(duration: float, repeats: int = 3) -> None:
          {"reference": _user_figure8()}),
         ("AFTNC, sensor noise 0.002, 0.005", lambda p: make_controller("aftnc", p.params),
          {"faults": FaultSchedule((SensorNoise(eta=0.002, xi=0.005),))}),
+        ("ANC, sensor noise 0.002, 0.005", lambda p: make_controller("anc", p.params),
+         {"faults": FaultSchedule((SensorNoise(eta=0.002, xi=0.005),))}),
     ]
     walls = {}
     for label, controller_of, extra in cases:
@@ -201,12 +203,16 @@ def bench_flights(duration: float, repeats: int = 3) -> None:
                                kw=through_allocator(**extra))
         walls[label] = wall
         sat = log.stats.get("saturated_steps", 0)
+        rank = (f", P1's mean excited rank {np.mean(log.p1_rank):.1f}" if log.p1_rank.size
+                else "")
         print(f"{label:40s} wall {wall:6.2f} s  {duration / wall:6.1f}x real time  "
-              f"{wall / floor:5.2f}x the floor  ({sat} saturated steps, {log.status})")
+              f"{wall / floor:5.2f}x the floor  ({sat} saturated steps{rank}, {log.status})")
     ratio = walls["ANC, figure-eight (user class)"] / walls["ANC, figure-eight (built-in)"]
     print(f"a user's figure-eight / the built-in: {ratio:.3f}x")
-    print(f"with sensor noise / without: "
-          f"{walls['AFTNC, sensor noise 0.002, 0.005'] / walls['AFTNC, paper reference']:.3f}x")
+    for name in ("AFTNC", "ANC"):
+        noisy = walls[f"{name}, sensor noise 0.002, 0.005"]
+        plain = walls[f"{name}, paper reference"]
+        print(f"{name} with sensor noise / without: {noisy / plain:.3f}x")
     params = vehicle_params(load_model())
     for name in ("aftnc", "anc"):
         wall, log, _ = _flight(lambda: PaperPlant(params),
