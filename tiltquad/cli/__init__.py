@@ -184,11 +184,11 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--video", type=Path, metavar="F.mp4",
                      help="MuJoCo plant: render the flight offscreen into this H.264 MP4 (and "
                           "into the .rrd with --rrd)")
-    fly.add_argument("--fps", type=positive_float("--fps"), default=30.0, metavar="FPS",
+    fly.add_argument("--fps", type=positive_float("--fps"), default=None, metavar="FPS",
                      help="video frames per simulated second (default 30)")
-    fly.add_argument("--size", default="640x480", metavar="WxH",
+    fly.add_argument("--size", default=None, metavar="WxH",
                      help="video frame size in pixels (default 640x480)")
-    fly.add_argument("--camera", default="track", metavar="NAME",
+    fly.add_argument("--camera", default=None, metavar="NAME",
                      help="the model's camera to render from (default track)")
 
     cmp_ = sub.add_parser("compare", help="AFTNC against ANC on the same plant and seed")

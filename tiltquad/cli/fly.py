@@ -207,6 +207,9 @@ def _video_recorder(args: argparse.Namespace, setup: FlightSetup):
     """The `tiltquad.video.VideoRecorder` of ``--video`` (None without), its options and the
     rendering backend checked before the flight (UsageError, one line)."""
     if args.video is None:
+        for flag in ("fps", "size", "camera"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag} needs --video F.mp4 (it sets the video's {flag})")
         return None
     if setup.plant_name != "mujoco":
         raise UsageError("--video needs the MuJoCo plant (the paper plant has no model to "
@@ -214,9 +217,11 @@ def _video_recorder(args: argparse.Namespace, setup: FlightSetup):
     from .. import video
 
     try:
-        width, height = video.parse_size(args.size)
-        options = video.video_options(args.video, fps=args.fps, size=(width, height),
-                                      camera=args.camera, model=setup.plant.render_model,
+        width, height = video.parse_size(args.size or video.DEFAULT_SIZE)
+        options = video.video_options(args.video, fps=args.fps or video.DEFAULT_FPS,
+                                      size=(width, height),
+                                      camera=args.camera or video.DEFAULT_CAMERA,
+                                      model=setup.plant.render_model,
                                       dt=setup.plant.dt)
         video.check_backend()
     except (ValueError, video.BackendError) as exc:
