@@ -21,6 +21,11 @@ None (JSON null), whether the flight ended before b (a 10 s flight has no 5_20, 
 its 5-10 s) or the log does not hold a (a ``log_window`` log keeps only the last rows). The
 "last5" keys are the window [max(end - 5, 0), end] s under the same rule: they need the log
 to hold the last 5 s of the flight (or all of a shorter flight).
+`window_metrics` adds, for windows [a, b] s of your own (a campaign's ``windows``, e.g. the
+time after a fault), rms_eta_A_B and rms_xi_A_B, and on MuJoCo runs through the allocator
+saturated_fraction_A_B (of the steps in the window), torque_error_max_A_B and
+force_error_max_A_B (N m, N: the largest |achieved - demanded| torque and force in it), under
+the same rule.
 saturated_fraction and allocation_margin_min cover every step flown (`FlightLog.stats`), also
 with a ``log_window``. ANC has no P or L: those keys are None for it; a controller of your own
 that does not log the built-ins' signals (`FlightLog.signals`) has None for the estimate,
@@ -119,4 +124,30 @@ def flight_metrics(log: FlightLog) -> dict[str, Any]:
         else:  # a log built by hand, without the statistics of simulate
             m["saturated_fraction"] = float(np.mean(~log.alloc_feasible.astype(bool)))
             m["allocation_margin_min"] = float(np.nanmin(log.alloc_margin))
+    return {k: _clean(v) for k, v in m.items()}
+
+
+def window_metrics(log: FlightLog, windows: tuple[tuple[float, float], ...]) -> dict[str, Any]:
+    """The tracking RMS (3 values each, rad and m) and the allocation saturation of ``log``
+    over each window [a, b] s of ``windows`` (module docstring); None where the log does not
+    hold the window."""
+    t = log.t
+    m: dict[str, Any] = {}
+    for a, b in windows:
+        key = f"{a:g}_{b:g}"
+        held = covers(t, a, b)
+        mask = _window(t, a, b)
+        m[f"rms_eta_{key}"] = rms(log.eta - log.eta_d, mask) if held else None
+        m[f"rms_xi_{key}"] = rms(log.xi - log.xi_d, mask) if held else None
+        if log.alloc_margin is None:
+            continue
+        flown = mask & np.isfinite(log.alloc_margin)
+        sat = flown & ~log.alloc_feasible.astype(bool)
+        res = log.alloc_residual[sat] if sat.any() else np.zeros((1, 6))
+        m[f"saturated_fraction_{key}"] = (float(sat.sum() / flown.sum())
+                                           if held and flown.any() else None)
+        m[f"torque_error_max_{key}"] = (float(np.linalg.norm(res[:, 3:], axis=1).max())
+                                        if held else None)
+        m[f"force_error_max_{key}"] = (float(np.linalg.norm(res[:, :3], axis=1).max())
+                                       if held else None)
     return {k: _clean(v) for k, v in m.items()}

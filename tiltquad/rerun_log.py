@@ -124,6 +124,7 @@ def write_rrd(
     model: mujoco.MjModel | None = None,
     video: EncodedVideo | None = None,
     application_id: str = "tiltquad",
+    config: str | None = None,
 ) -> None:
     """Write the whole flight ``log`` to the Rerun file ``path`` in one pass.
 
@@ -143,6 +144,9 @@ def write_rrd(
             (`tiltquad.video.VideoRecorder` with ``keep_samples``; its ``encoded``), logged as
             a video stream at ``/video``; None (default) logs no video.
         application_id: the Rerun application id.
+        config: the JSON document of the run's `tiltquad.config.RunConfig` (``tiltquad fly
+            --config`` replays it), kept as the field ``config`` of the recording property
+            ``flight``; None: none.
 
     Raises:
         ValueError: a field of ``log`` has the wrong shape, ``t`` is not finite and increasing,
@@ -163,6 +167,7 @@ def write_rrd(
     if video is not None:
         _check_video(video, log)
     plan = _plan(log, geometry, scene, video)
+    plan["config"] = config
     blueprint = _blueprint(plan)
     with atomic_path(path, suffix=".rrd") as tmp:
         rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
@@ -611,6 +616,7 @@ def _send(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
         controller=str(log.controller), plant=str(log.plant), seed=int(log.seed),
         dt=float(log.dt), status=str(log.status), message=str(log.message),
         wall_s=float(log.wall_s), steps=int(log.t.size),
+        **({} if plan.get("config") is None else {"config": str(plan["config"])}),
     ))
 
     # Time series.

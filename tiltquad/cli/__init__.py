@@ -3,6 +3,10 @@ range, and exit code 2, before any work starts; outputs are written atomically.
 
     tiltquad fly [--plant mujoco|paper] [--controller aftnc|anc] [FLIGHT OPTIONS]
                  [--rrd F.rrd] [--metrics F.json]
+    tiltquad fly --config RUN.json [--rrd F.rrd] [--metrics F.json]
+    tiltquad campaign SPEC.toml --out DIR [--jobs N] [--engine local|ray] [--address ADDR]
+                      [--resume] [--keep-rrd]
+    tiltquad campaign --summary DIR
     tiltquad compare [--plant mujoco|paper] [FLIGHT OPTIONS] [--out DIR]
     tiltquad allocate --force FX FY FZ --torque TX TY TZ [--json]
     tiltquad allocate --check-trajectory paper
@@ -10,8 +14,11 @@ range, and exit code 2, before any work starts; outputs are written atomically.
     tiltquad demo [--out DIR]
 
 FLIGHT OPTIONS: [--duration S] [--dt S] [--seed N] [--model F.xml] [--gain KEY=VALUE ...]
+[--xi0 X,Y,Z] [--eta0 PHI,THETA,PSI] [--uncertainty-scale K[,KG,KD]]
 [--fail-rotor I@T ...] [--lift-floor K] [--stuck-servo NAME@T ...]
 [--sensor-noise SA,SP[,SAD,SPD]] [--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
+(the fields of a run's config, `tiltquad.config.RunConfig`; ``--config RUN.json`` replays a
+run and takes none of them: exit 2)
 
 Exit codes: 0 the flight(s) completed; 1 a flight stopped early (diverged, singularity, floor:
 the message says when and why; its outputs are still written, but never over an existing
@@ -27,6 +34,7 @@ from __future__ import annotations
 import argparse
 import gc
 import importlib
+import math
 import os
 import signal
 import sys
@@ -68,7 +76,6 @@ from .common import (
     seconds,
     seed,
     summary_table,
-    syntax,
 )
 
 __all__ = [
@@ -92,7 +99,8 @@ _LAZY = {
     "FlightSetup": ".fly", "make_plant": ".fly", "setup_flight": ".fly",
     "default_setup": ".fly", "cmd_fly": ".fly", "cmd_compare": ".compare",
     "cmd_allocate": ".allocate", "cmd_inspect": ".inspect", "cmd_demo": ".demo",
-    "cmd_warmup": ".warmup",
+    "cmd_warmup": ".warmup", "cmd_campaign": ".campaign", "config_from_args": ".fly",
+    "setup_from_config": ".fly",
 }
 
 
@@ -106,54 +114,98 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
 
-def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool) -> None:
-    p.add_argument("--plant", default="mujoco", choices=PLANTS)
+def _kept_text(parse):
+    """An argparse type that checks its text with ``parse`` (a ValueError: its message) and
+    keeps the text (a run's config holds the command line's syntax)."""
+    def check(text: str) -> str:
+        try:
+            parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return text.strip()
+
+    check.__name__ = parse.__name__
+    return check
+
+
+def _numbers(flag: str, what: str, counts: tuple[int, ...], low: float | None = None):
+    """An argparse type: comma-separated finite numbers, as many as one of ``counts``, each
+    >= ``low`` if given; one number where 3 may be given stands for all three."""
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(p) for p in text.split(","))
+        except ValueError:
+            values = ()
+        ok = (len(values) in counts and all(math.isfinite(v) for v in values)
+              and (low is None or all(v >= low for v in values)))
+        if not ok:
+            raise argparse.ArgumentTypeError(f"{flag} must be {what}, got {text!r}")
+        return values * 3 if len(values) == 1 else values
+
+    return parse
+
+
+def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool,
+                        defaults: bool = True) -> None:
+    """The flight options (the fields of a `tiltquad.config.RunConfig`); ``defaults=False``
+    leaves the options not given out of the namespace (which were given, `main`)."""
+    if defaults:
+        add = p.add_argument
+    else:
+        def add(*names: str, **kw: Any) -> Any:
+            return p.add_argument(*names, **{**kw, "default": argparse.SUPPRESS})
+    add("--plant", default="mujoco", choices=PLANTS)
     if controller:
-        p.add_argument("--controller", default="aftnc", choices=CONTROLLERS)
-    p.add_argument("--reference", type=reference_name, default="paper",
-                   metavar="|".join(REFERENCE_NAMES) + "|FILE.csv",
-                   help="what to fly: the paper's 6-DOF scenario (default), a hover, a "
-                        "figure-eight, a yaw spin at 0.5 rad/s, or timed poses from a CSV file "
-                        "(header t,x,y,z,phi,theta,psi)")
-    p.add_argument("--variant", choices=VARIANT_NAMES, default=None,
-                   help="MuJoCo plant: the realistic vehicle (default: servos with speed and "
-                        "torque limits, spinning propellers) or the ideal one (massless tilt "
-                        "groups, ideal servos)")
-    p.add_argument("--duration", type=duration, default=20.0, metavar="S",
-                   help="simulated time, s (default 20)")
-    p.add_argument("--dt", type=seconds("--dt"), default=1e-3, metavar="S",
-                   help="control period, s; on the MuJoCo plant a multiple of the model's "
-                        "physics step (default 0.001)")
-    p.add_argument("--seed", type=seed, default=0, metavar="N",
-                   help="seeds the RBF centres and the sensor noise")
-    p.add_argument("--model", type=Path, metavar="F.xml",
-                   help="MJCF file of the vehicle (default: models/scene.xml for the MuJoCo "
-                        "plant, models/tiltquad.xml for the paper plant's numbers)")
-    p.add_argument("--gain", type=gain_item, action="append", metavar="GROUP.NAME=VALUE",
-                   help="override one gain of Table 1 (rot) or 2 (tra), e.g. rot.k1=0.6,0.6,0.6 "
-                        "or tra.beta=0.97 or rot.nodes=256; repeatable")
-    p.add_argument("--fail-rotor", type=syntax(parse_rotor_failure), action="append",
-                   metavar="I@T", default=[],
-                   help="rotor I (1..4) produces no thrust from T s on; repeatable")
-    p.add_argument("--lift-floor", type=lift_floor, metavar="K",
-                   help="MuJoCo plant: when a demand is out of reach, the allocator keeps at "
-                        "least K m g of lift along the world's up axis before the torque (0: "
-                        f"off; default {FAULT_LIFT_FLOOR:g} with --fail-rotor, else off)")
-    p.add_argument("--stuck-servo", type=syntax(parse_stuck_joint), action="append",
-                   metavar="NAME@T", default=[],
-                   help="hinge NAME (servo1..4, push1..4) holds its angle from T s on; "
-                        "repeatable")
-    p.add_argument("--sensor-noise", type=syntax(parse_sensor_noise),
-                   metavar="SA,SP[,SAD,SPD]",
-                   help="Gaussian noise on the state the controller sees: sigma of eta (rad), "
-                        "xi (m) and optionally eta_dot (rad/s), xi_dot (m/s) (default: SA, SP)")
-    p.add_argument("--gust", type=syntax(parse_gust), action="append", default=[],
-                   metavar="FX,FY,FZ@T0-T1",
-                   help="extra world-frame force (N) at the centre of mass from T0 to T1 s; "
-                        "repeatable")
-    p.add_argument("--log-window", type=seconds("--log-window"), metavar="S",
-                   help="keep only the last S seconds of the log (bounded memory for long "
-                        "flights; metrics windows outside it are empty)")
+        add("--controller", default="aftnc", choices=CONTROLLERS)
+    add("--reference", type=reference_name, default="paper",
+        metavar="|".join(REFERENCE_NAMES) + "|FILE.csv",
+        help="what to fly: the paper's 6-DOF scenario (default), a hover, a figure-eight, a "
+             "yaw spin at 0.5 rad/s, or timed poses from a CSV file (header "
+             "t,x,y,z,phi,theta,psi)")
+    add("--variant", choices=VARIANT_NAMES, default=None,
+        help="MuJoCo plant: the realistic vehicle (default: servos with speed and torque "
+             "limits, spinning propellers) or the ideal one (massless tilt groups, ideal "
+             "servos)")
+    add("--duration", type=duration, default=20.0, metavar="S",
+        help="simulated time, s (default 20)")
+    add("--dt", type=seconds("--dt"), default=1e-3, metavar="S",
+        help="control period, s; on the MuJoCo plant a multiple of the model's physics step "
+             "(default 0.001)")
+    add("--seed", type=seed, default=0, metavar="N",
+        help="seeds the RBF centres and the sensor noise")
+    add("--model", type=Path, metavar="F.xml",
+        help="MJCF file of the vehicle (default: models/scene.xml for the MuJoCo plant, "
+             "models/tiltquad.xml for the paper plant's numbers)")
+    add("--gain", type=gain_item, action="append", metavar="GROUP.NAME=VALUE",
+        help="override one gain of Table 1 (rot) or 2 (tra), e.g. rot.k1=0.6,0.6,0.6 or "
+             "tra.beta=0.97 or rot.nodes=256; repeatable")
+    add("--xi0", type=_numbers("--xi0", "3 finite numbers X,Y,Z (m)", (3,)), metavar="X,Y,Z",
+        help="initial position, m (default 0,0,0)")
+    add("--eta0", type=_numbers("--eta0", "3 finite numbers PHI,THETA,PSI (rad)", (3,)),
+        metavar="PHI,THETA,PSI", help="initial ZYX Euler angles, rad (default 0,0,0)")
+    add("--uncertainty-scale", type=_numbers(
+            "--uncertainty-scale", "1 or 3 finite factors >= 0 (K or KI,KG,KD)", (1, 3), 0.0),
+        metavar="K[,KG,KD]",
+        help="factors on the time-varying inertia, rotational and translational damping of "
+             "Tables 1-2 (one number: all three; 1: the paper's, the default; 0: none)")
+    add("--fail-rotor", type=_kept_text(parse_rotor_failure), action="append", metavar="I@T",
+        default=[], help="rotor I (1..4) produces no thrust from T s on; repeatable")
+    add("--lift-floor", type=lift_floor, metavar="K",
+        help="MuJoCo plant: when a demand is out of reach, the allocator keeps at least K m g "
+             "of lift along the world's up axis before the torque (0: off; default "
+             f"{FAULT_LIFT_FLOOR:g} with --fail-rotor, else off)")
+    add("--stuck-servo", type=_kept_text(parse_stuck_joint), action="append",
+        metavar="NAME@T", default=[],
+        help="hinge NAME (servo1..4, push1..4) holds its angle from T s on; repeatable")
+    add("--sensor-noise", type=_kept_text(parse_sensor_noise), metavar="SA,SP[,SAD,SPD]",
+        help="Gaussian noise on the state the controller sees: sigma of eta (rad), xi (m) and "
+             "optionally eta_dot (rad/s), xi_dot (m/s) (default: SA, SP)")
+    add("--gust", type=_kept_text(parse_gust), action="append", default=[],
+        metavar="FX,FY,FZ@T0-T1",
+        help="extra world-frame force (N) at the centre of mass from T0 to T1 s; repeatable")
+    add("--log-window", type=seconds("--log-window"), metavar="S",
+        help="keep only the last S seconds of the log (bounded memory for long flights; "
+             "metrics windows outside it are empty)")
 
 
 def _jobs(text: str) -> int:
@@ -186,6 +238,34 @@ def build_parser() -> argparse.ArgumentParser:
                      help="video frame size in pixels (default 640x480)")
     fly.add_argument("--camera", default="track", metavar="NAME",
                      help="the model's camera to render from (default track)")
+    fly.add_argument("--config", type=Path, metavar="RUN.json",
+                     help="replay the run of a config (a campaign's DIR/runs/<id>.json, or "
+                          "the 'config' of a --metrics file saved as its own file): the same "
+                          "flight, bit for bit on the same machine; no flight option with it")
+
+    camp = sub.add_parser("campaign", help="many flights from a TOML spec (a grid or random "
+                                           "draws), on this machine or a Ray cluster")
+    camp.add_argument("spec", type=Path, nargs="?", metavar="SPEC.toml",
+                      help="the campaign spec (docs/campaigns.md)")
+    camp.add_argument("--out", type=Path, metavar="DIR",
+                      help="folder of the results (created): results.parquet, results.csv, "
+                           "summary.png, runs/<id>.json")
+    camp.add_argument("--jobs", type=_jobs, metavar="N",
+                      help="worker processes (default: this machine's cores; with --engine "
+                           "ray, the runs in flight / 2, default the cluster's CPUs)")
+    camp.add_argument("--engine", choices=("local", "ray"), default="local",
+                      help="local: a process pool on this machine (default); ray: Ray tasks "
+                           "(pip install 'tiltquad[cluster]')")
+    camp.add_argument("--address", metavar="ADDR",
+                      help="with --engine ray: the cluster to join (auto, ray://HOST:PORT); "
+                           "default a local Ray instance")
+    camp.add_argument("--resume", action="store_true",
+                      help="run only the runs of the spec without a result in DIR")
+    camp.add_argument("--keep-rrd", action="store_true",
+                      help="write each run's flight log to DIR/runs/<id>.rrd")
+    camp.add_argument("--summary", type=Path, metavar="DIR",
+                      help="print the summary of the campaign in DIR (finished or "
+                           "interrupted) and exit")
 
     cmp_ = sub.add_parser("compare", help="AFTNC against ANC on the same plant and seed")
     _add_flight_options(cmp_, controller=False)
@@ -274,7 +354,8 @@ def _on_sigterm(signum: int, frame: Any) -> None:
 
 #: Options whose values may start with '-' (a negative force or a negative, invalid sigma):
 #: argparse would read "--gust -3,0,0@1-2" as two options, so such values are joined first.
-_SIGNED_VALUES = ("--gust", "--sensor-noise", "--gain", "--fail-rotor", "--stuck-servo")
+_SIGNED_VALUES = ("--gust", "--sensor-noise", "--gain", "--fail-rotor", "--stuck-servo",
+                  "--xi0", "--eta0", "--uncertainty-scale")
 
 
 def _join_signed_values(argv: list[str]) -> list[str]:
@@ -292,6 +373,14 @@ def _join_signed_values(argv: list[str]) -> list[str]:
     return out
 
 
+def _flight_options_given(argv: list[str]) -> list[str]:
+    """The flight options given in the ``fly`` command line ``argv`` (without the command)."""
+    p = Parser(prog="tiltquad fly", add_help=False)
+    _add_flight_options(p, controller=True, defaults=False)
+    known, _ = p.parse_known_args(argv)
+    return sorted("--" + dest.replace("_", "-") for dest in vars(known))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `tiltquad` console script; returns the exit code (module
     docstring). Set TILTQUAD_TRACEBACK=1 to see the traceback of an unexpected error.
@@ -306,8 +395,14 @@ def main(argv: list[str] | None = None) -> int:
     stdout = sys.stdout
     sys.stdout = _QuietPipe(stdout)
     try:
-        args = build_parser().parse_args(
-            _join_signed_values(list(sys.argv[1:] if argv is None else argv)))
+        words = _join_signed_values(list(sys.argv[1:] if argv is None else argv))
+        args = build_parser().parse_args(words)
+        if args.command == "fly" and args.config is not None:
+            given = _flight_options_given(words[words.index("fly") + 1:])
+            if given:
+                raise UsageError(f"--config replays the run as it is in {str(args.config)!r}; "
+                                 f"{', '.join(given)} cannot be given with it (edit a copy of "
+                                 "the file instead)")
         if args.command in _FLYING:
             pause_collector()  # until the flight starts (`tiltquad.cli.fly.fly`)
         module = importlib.import_module(f".{args.command}", __name__)

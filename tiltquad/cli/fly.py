@@ -5,21 +5,18 @@
 from __future__ import annotations
 
 import argparse
-import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..control import make_controller
 from ..faults import FaultSchedule
 from ..io import write_json
-from ..metrics import flight_metrics
-from ..sim import FlightLog, log_rows
+from ..sim import FlightLog
 from .common import (
     EXIT_COMPLETED,
     EXIT_STOPPED,
-    FAULT_LIFT_FLOOR,
     PLANTS,
     TERMINATE_REQUESTED,
     Terminated,
@@ -31,17 +28,37 @@ from .common import (
     report_stop,
     resume_collector,
     summary_table,
-    write_rrd,
 )
 
+#: The `tiltquad fly` option of each `tiltquad.config.RunConfig` field (named in messages).
+OPTIONS = {
+    "plant": "--plant", "variant": "--variant", "model": "--model",
+    "controller": "--controller", "reference": "--reference", "duration": "--duration",
+    "dt": "--dt", "seed": "--seed", "xi0": "--xi0", "eta0": "--eta0",
+    "inertia_scale": "--uncertainty-scale", "rot_damping_scale": "--uncertainty-scale",
+    "trans_damping_scale": "--uncertainty-scale", "sensor_noise": "--sensor-noise",
+    "gusts": "--gust", "gains": "--gain", "lift_floor": "--lift-floor",
+    "log_window": "--log-window", "windows": "--config",
+}
 
-def _load_model(path: Path | None, *, scene: bool, variant: str | None = None):
-    from ..model import load_model
 
-    try:
-        return load_model(path, scene=scene and path is None, variant=variant)
-    except (OSError, ValueError) as exc:  # FileNotFoundError, a file that does not compile
-        raise UsageError(f"--model: {exc}") from None
+def option(key: str, item: str | None = None) -> str:
+    """The option of field ``key`` (`OPTIONS`; a fault ``"KIND SPEC"``: ``--KIND``), the
+    ``label`` of `tiltquad.config.build` for the command line."""
+    if key == "faults" and item:
+        return "--" + item.split()[0]
+    base = key.split("[")[0].split(".")[0]
+    return OPTIONS.get(base, "--" + base.replace("_", "-"))
+
+
+def _usage(exc: ValueError) -> UsageError:
+    """A `tiltquad.config.ConfigError` (``KEY: DETAIL``) as ``--OPTION DETAIL``; any other
+    ValueError as it is."""
+    from ..config import ConfigError
+
+    if isinstance(exc, ConfigError):
+        return UsageError(f"{option(exc.key)} {exc.detail}")
+    return UsageError(str(exc))
 
 
 def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3,
@@ -52,39 +69,18 @@ def make_plant(name: str, *, model: Path | None = None, dt: float = 1e-3,
     default the package's) of ``variant`` (`tiltquad.model.VARIANTS`; None: the realistic
     vehicle). Raises UsageError for an unknown name, a missing or invalid model, a control
     period ``dt`` that is not a multiple of the physics step, or a lift floor or a variant on
-    the paper plant."""
+    the paper plant (`tiltquad.config.make_plant`)."""
+    from ..config import RunConfig
+    from ..config import make_plant as make
+
     if name not in PLANTS:
         raise UsageError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")
-    if name == "paper" and variant is not None:
-        raise UsageError("--variant needs the MuJoCo plant (the paper plant is the rigid-body "
-                         "model of eq. 3)")
-    mj_model = _load_model(model, scene=name == "mujoco", variant=variant)
-    if name == "paper":
-        if lift_floor is not None:
-            raise UsageError("--lift-floor needs the MuJoCo plant (the paper plant has no "
-                             "allocator)")
-        from ..model import vehicle_params
-        from ..plants import PaperPlant
-
-        try:
-            params = vehicle_params(mj_model)
-            return PaperPlant(params, dt=dt), None
-        except ValueError as exc:
-            raise UsageError(f"--model: {exc}") from None
-    from ..allocation import Allocator
-    from ..plants import MujocoPlant
-
-    h = float(mj_model.opt.timestep)
-    ratio = dt / h
-    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
-        raise UsageError(f"--dt {dt:g} s must be a positive integer multiple of the model's "
-                         f"physics step {h:g} s")
     try:
-        plant = MujocoPlant(model=mj_model, dt=dt, physics_only=True)
-        weight = plant.params.mass * math.hypot(*plant.params.gravity)
-        return plant, Allocator(plant.model, lift_floor=(lift_floor or 0.0) * weight or None)
-    except ValueError as exc:  # e.g. a model without the tiltquad's rotors or free joint
-        raise UsageError(f"--model: {exc}") from None
+        config = RunConfig(plant=name, model=None if model is None else str(model), dt=dt,
+                           variant=variant, lift_floor=lift_floor)
+        return make(config, lift_floor, option)
+    except ValueError as exc:
+        raise _usage(exc) from None
 
 
 @dataclass
@@ -102,45 +98,76 @@ class FlightSetup:
     log_window: float | None = None
     reference: Any = None
     reference_name: str = "paper"
+    config: Any = None  # the tiltquad.config.RunConfig it was built from
 
 
-def _faults(args: argparse.Namespace, plant: Any, allocator: Any) -> FaultSchedule:
-    items = [("--fail-rotor", f) for f in args.fail_rotor]
-    items += [("--stuck-servo", f) for f in args.stuck_servo]
-    items += [("--gust", f) for f in args.gust]
-    if args.sensor_noise is not None:
-        items.append(("--sensor-noise", args.sensor_noise))
-    for flag, fault in items:
-        try:
-            FaultSchedule.of(fault).check(plant, allocator, args.duration)
-        except ValueError as exc:
-            raise UsageError(f"{flag}: {exc}") from None
-    return FaultSchedule(tuple(f for _, f in items))
+def _path(value: Any) -> str | None:
+    """A path option as an absolute path (a run replays from any folder)."""
+    return None if value is None else os.path.abspath(value)
+
+
+def config_from_args(args: argparse.Namespace, controller: str):
+    """The `tiltquad.config.RunConfig` of a flight from the command line (the flight options
+    map onto its fields); UsageError (one line) for a bad value."""
+    from ..config import FAULT_KINDS, RunConfig
+
+    build_gains(args.gain)  # the gains' ranges, reported as --gain
+    reference = getattr(args, "reference", "paper")
+    faults = [f"{kind} {text}" for kind in FAULT_KINDS
+              for text in getattr(args, kind.replace("-", "_"), None) or ()]
+    scales = getattr(args, "uncertainty_scale", None) or (1.0, 1.0, 1.0)
+    try:
+        return RunConfig(
+            plant=args.plant, variant=getattr(args, "variant", None), model=_path(args.model),
+            controller=controller,
+            reference=_path(reference) if reference.lower().endswith(".csv") else reference,
+            duration=args.duration, dt=args.dt, seed=args.seed,
+            xi0=getattr(args, "xi0", None) or (0.0, 0.0, 0.0),
+            eta0=getattr(args, "eta0", None) or (0.0, 0.0, 0.0),
+            inertia_scale=scales[0], rot_damping_scale=scales[1],
+            trans_damping_scale=scales[2], sensor_noise=args.sensor_noise,
+            gusts=tuple(args.gust), faults=tuple(faults),
+            gains={f"{g}.{n}": v for g, n, v in args.gain or ()},
+            lift_floor=getattr(args, "lift_floor", None),
+            log_window=getattr(args, "log_window", None))
+    except ValueError as exc:
+        raise _usage(exc) from None
+
+
+def setup_from_config(config: Any, label: Any = option) -> FlightSetup:
+    """Build the flight of a `tiltquad.config.RunConfig` (`tiltquad.config.build`),
+    checking every value (UsageError, one line, the field named by ``label``) before anything
+    runs."""
+    from ..config import build
+
+    try:
+        flight = build(config, label)
+    except ValueError as exc:
+        raise _usage(exc) from None
+    return FlightSetup(config.plant, config.controller, flight.plant, flight.allocator,
+                       flight.controller, flight.faults, config.seed, config.duration,
+                       config.log_window, flight.reference, config.reference, config)
 
 
 def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
     """Build the plant, allocator, controller and faults of one flight from the command line,
     checking every value (UsageError, one line) before anything runs."""
-    rot, tra = build_gains(args.gain)
-    floor = getattr(args, "lift_floor", None)
-    if floor is None and getattr(args, "fail_rotor", None) and args.plant == "mujoco":
-        floor = FAULT_LIFT_FLOOR  # the default with a rotor failure; none otherwise
-    plant, allocator = make_plant(args.plant, model=args.model, dt=args.dt, lift_floor=floor,
-                                  variant=getattr(args, "variant", None))
-    reference = make_reference(getattr(args, "reference", "paper"))
-    try:  # too short for one step, or a log too big for this machine
-        log_rows(args.duration, plant.dt, getattr(args, "log_window", None))
-    except ValueError as exc:
-        raise UsageError(f"--duration: {exc}") from None
+    return setup_from_config(config_from_args(args, controller))
+
+
+def load_config(path: Path):
+    """The `tiltquad.config.RunConfig` of ``tiltquad fly --config FILE`` (UsageError naming
+    the file and the key)."""
+    from ..config import RunConfig
+
     try:
-        ctrl = make_controller(controller, plant.params, dt=plant.dt, seed=args.seed,
-                               rotational_gains=rot, translational_gains=tra)
+        text = path.read_text()
+    except OSError as exc:
+        raise UsageError(f"--config: cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    try:
+        return RunConfig.from_json(text)
     except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    return FlightSetup(args.plant, controller, plant, allocator, ctrl,
-                       _faults(args, plant, allocator), args.seed, args.duration,
-                       getattr(args, "log_window", None), reference,
-                       getattr(args, "reference", "paper"))
+        raise UsageError(f"--config {str(path)!r}: {exc}") from None
 
 
 def make_reference(name: str):
@@ -218,8 +245,24 @@ def _video_recorder(args: argparse.Namespace, setup: FlightSetup):
     return video.VideoRecorder(setup.plant, options, keep_samples=args.rrd is not None)
 
 
+def _write_rrd(log: FlightLog, setup: FlightSetup, path: Path, video: Any = None) -> None:
+    """Write ``log`` to the Rerun file ``path`` with the plant's rotor geometry and model, a
+    recorded ``video`` (or None) and the run's config (recording property ``flight``);
+    imports Rerun."""
+    from ..rerun_log import write_rrd
+
+    plant = setup.plant
+    write_rrd(log, path, getattr(plant, "geometry", None),
+              model=getattr(plant, "render_model", None), video=video,
+              config=None if setup.config is None else setup.config.to_json(indent=None))
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
-    """Run ``tiltquad fly``; returns the exit code."""
+    """Run ``tiltquad fly``; returns the exit code. With ``--config RUN.json`` the flight is
+    that run's (`tiltquad.config.RunConfig`); the command line then gives only outputs
+    (`tiltquad.cli.main` refuses flight options beside it)."""
+    from ..config import run_metrics
+
     paths = [(args.metrics, "--metrics"), (args.rrd, "--rrd"), (args.video, "--video")]
     for path, what in paths:
         if path is not None:
@@ -229,7 +272,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
         for b, what_b in given[i + 1:]:
             if a == b:
                 raise UsageError(f"{what_a} and {what_b} name the same file {str(a)!r}")
-    setup = setup_flight(args, args.controller)
+    if args.config is not None:
+        setup = setup_from_config(load_config(args.config))
+    else:
+        setup = setup_flight(args, args.controller)
     recorder = _video_recorder(args, setup)
     if recorder is None:
         log = fly(setup)
@@ -237,15 +283,16 @@ def cmd_fly(args: argparse.Namespace) -> int:
         with recorder:
             log = fly(setup, hook=recorder, hook_every=recorder.every)
         print(f"video written to {recorder.options.path} ({recorder.frames} frames)")
-    m = flight_metrics(log)
+    m = run_metrics(log, setup.config)
+    print(summary_table({setup.controller_name: m}))
     m["events"] = [list(e) for e in log.events]
-    print(summary_table({args.controller: {k: v for k, v in m.items() if k != "events"}}))
+    m["config"] = setup.config.to_dict()
     for t, level, text in filter(notable, log.events):
         print(f"  [{t:7.3f} s] {level:5s} {text}")
     report_stop(log)
     for path, write, what in (
-        (args.rrd, lambda p: write_rrd(log, setup.plant, p,
-                                       recorder.encoded if recorder is not None else None),
+        (args.rrd, lambda p: _write_rrd(log, setup, p,
+                                        recorder.encoded if recorder is not None else None),
          "flight log"),
         (args.metrics, lambda p: write_json(p, m), "metrics"),
     ):
