@@ -23,6 +23,9 @@
   median of 3: ``tiltquad --help``, a usage error, and ``tiltquad fly --controller anc
   --duration 20 --rrd --metrics`` (whole process, its ``wall_s``, the bare import of mujoco,
   numba and rerun measured alongside, and what is left: the command's own overhead).
+* campaign (only with ``--only campaign``): a 16-run campaign of 5 s ANC flights on the local
+  engine with 1 and 2 processes (speed-up) and on a local Ray instance (overhead)
+  (scripts/bench_campaign.py).
 
 Timings are medians over repeated calls; the machine is shared, so compare ratios measured
 in the same run rather than numbers across runs.
@@ -476,6 +479,10 @@ def main() -> None:
         bench_video(args.duration)
     if "cli" in parts:
         bench_cli()
+    if "campaign" in parts:
+        from bench_campaign import bench_campaign  # scripts/ is on sys.path (this script's)
+
+        bench_campaign()
 
 
 if __name__ == "__main__":

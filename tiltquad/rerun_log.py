@@ -21,7 +21,8 @@ What is logged where (docs/rerun.md has the full table):
 * ``/video`` (with a recorded video, `tiltquad.video`): the camera's H.264 frames as a
   ``VideoStream`` on the same timelines.
 * ``/events`` a text log of ``log.events`` plus the exit status.
-* the recording property ``flight`` (controller, plant, seed, dt, status, message).
+* the recording property ``flight`` (controller, plant, seed, dt, status, message, and the
+  JSON of the run's `tiltquad.config.RunConfig` as ``config``: ``tiltquad fly --config``).
 * a default blueprint: the 3D scene (and the video beside it) and the events beside tabs of
   time-series views.
 """
