@@ -143,11 +143,13 @@ def test_fly_writes_its_config_and_replays_it_to_the_same_metrics(tmp_path, caps
     path = tmp_path / "run.json"
     path.write_text(config.to_json())
     capsys.readouterr()
-    assert main(["fly", "--config", str(path), "--metrics", str(replay)]) == 0
-    again = json.loads(replay.read_text())
-    # The same computation on the same machine: the same numbers.
-    assert {k: v for k, v in again.items() if k not in TIMING} == {
-        k: v for k, v in m.items() if k not in TIMING}
+    # The same computation on the same machine: the same numbers; from the config file or
+    # from the metrics file.
+    for source in (path, first):
+        assert main(["fly", "--config", str(source), "--metrics", str(replay)]) == 0
+        again = json.loads(replay.read_text())
+        assert {k: v for k, v in again.items() if k not in TIMING} == {
+            k: v for k, v in m.items() if k not in TIMING}
     # And `run` flies the same flight.
     _, metrics = run(config)
     assert metrics["rms_xi_0_2"] is None and metrics["status"] == "completed"

@@ -21,6 +21,7 @@ import hashlib
 import json
 import math
 import numbers
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -421,6 +422,33 @@ def _key(key: str, item: str | None = None) -> str:
 Label = Callable[..., str]
 
 
+#: Compiled MuJoCo models by (path, its modification time, scene, variant), so that the runs
+#: of a campaign in one worker process compile each model once: a plant steps the model's
+#: physics-only twin and leaves the model itself untouched (`tiltquad.plants.MujocoPlant`,
+#: ``physics_only=True``). At most `_MODELS_KEPT`.
+_MODELS: dict[tuple[Any, ...], Any] = {}
+_MODELS_KEPT = 8
+
+
+def _compiled_model(config: RunConfig) -> tuple[Any, tuple[Any, ...]]:
+    """The compiled MuJoCo model of ``config`` (from `_MODELS` or `tiltquad.model.load_model`)
+    and its key."""
+    from .model import load_model
+
+    path = config.model
+    scene = config.plant == "mujoco" and path is None
+    variant = None if config.plant == "paper" else config.variant
+    stamp = os.stat(path).st_mtime_ns if path is not None and os.path.isfile(path) else None
+    key = (path, stamp, scene, variant)
+    model = _MODELS.get(key)
+    if model is None:
+        model = load_model(path, scene=scene, variant=variant)
+        if len(_MODELS) >= _MODELS_KEPT:
+            _MODELS.clear()
+        _MODELS[key] = model
+    return model, key
+
+
 def make_plant(config: RunConfig, lift_floor: float | None = None,
                label: Label = _key) -> tuple[Any, Any]:
     """The plant of ``config`` and its allocator (None on the paper plant), with a lift floor
@@ -431,12 +459,8 @@ def make_plant(config: RunConfig, lift_floor: float | None = None,
         ValueError: a missing or invalid model, or a control period that is not a multiple of
             the model's physics step (one line, the field named by ``label``).
     """
-    from .model import load_model
-
     try:
-        mj_model = load_model(config.model, scene=config.plant == "mujoco" and
-                              config.model is None,
-                              variant=None if config.plant == "paper" else config.variant)
+        mj_model, key = _compiled_model(config)
     except (OSError, ValueError) as exc:  # FileNotFoundError, a file that does not compile
         raise ValueError(f"{label('model')}: {exc}") from None
     uncertainty = scaled_uncertainty(config.inertia_scale, config.rot_damping_scale,
@@ -462,6 +486,8 @@ def make_plant(config: RunConfig, lift_floor: float | None = None,
     try:
         plant = MujocoPlant(model=mj_model, dt=dt, physics_only=True, uncertainty=uncertainty,
                             xi0=config.xi0, eta0=config.eta0)
+        if plant.model is mj_model:  # no physics-only twin: the plant steps (changes) it
+            _MODELS.pop(key, None)
         weight = plant.params.mass * math.hypot(*plant.params.gravity)
         return plant, Allocator(plant.model, lift_floor=(lift_floor or 0.0) * weight or None)
     except ValueError as exc:  # e.g. a model without the tiltquad's rotors or free joint

@@ -27,6 +27,7 @@ import os
 import signal
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -108,7 +109,25 @@ def _crashed(item: _Item) -> dict[str, Any]:
 # Engines: each calls done(item, result) as runs finish, and stops its workers on any exception
 
 
+def _prefetch() -> None:
+    """Import the libraries of the table and the figure (pyarrow, matplotlib) in a background
+    thread, while the runs fly (the parent waits for its workers then)."""
+    def load() -> None:
+        try:
+            import matplotlib
+            import pyarrow.csv  # noqa: F401
+            import pyarrow.parquet  # noqa: F401
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot  # noqa: F401
+        except Exception:  # noqa: BLE001 - only a head start: finish imports them again
+            pass
+
+    threading.Thread(target=load, name="tiltquad-prefetch", daemon=True).start()
+
+
 def _run_inline(items: list[_Item], done: Callable[[_Item, dict], None]) -> None:
+    _prefetch()
     for item in items:
         done(item, execute(item.text, item.rrd))
 
@@ -145,6 +164,7 @@ def _run_pool(items: list[_Item], jobs: int, done: Callable[[_Item, dict], None]
     suspects: set[int] = set()
     inflight: dict[Any, _Item] = {}
     pool = _pool(jobs)
+    prefetched = False
     try:
         while queue or inflight:
             careful = bool(suspects) and (
@@ -156,6 +176,9 @@ def _run_pool(items: list[_Item], jobs: int, done: Callable[[_Item, dict], None]
                 inflight[pool.submit(execute, item.text, item.rrd)] = item
                 if item.index in suspects:
                     break
+            if not prefetched:  # the workers are forked at the first submission
+                _prefetch()
+                prefetched = True
             finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
             broken: list[_Item] = []
             for future in finished:
@@ -203,6 +226,7 @@ def _run_ray(items: list[_Item], jobs: int | None, address: str | None,
             options["address"] = address
         ray.init(**options)
     inflight: dict[Any, _Item] = {}
+    _prefetch()
     try:
         task = ray.remote(num_cpus=1, max_retries=1)(execute)
         cpus = int(ray.cluster_resources().get("CPU", 1))

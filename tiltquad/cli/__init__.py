@@ -239,9 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--camera", default="track", metavar="NAME",
                      help="the model's camera to render from (default track)")
     fly.add_argument("--config", type=Path, metavar="RUN.json",
-                     help="replay the run of a config (a campaign's DIR/runs/<id>.json, or "
-                          "the 'config' of a --metrics file saved as its own file): the same "
-                          "flight, bit for bit on the same machine; no flight option with it")
+                     help="replay the run of a config file (a campaign's DIR/runs/<id>.json) "
+                          "or of a --metrics file: the same flight, to the bit on the same "
+                          "machine; no flight option with it (exit 2)")
 
     camp = sub.add_parser("campaign", help="many flights from a TOML spec (a grid or random "
                                            "draws), on this machine or a Ray cluster")

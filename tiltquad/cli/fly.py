@@ -156,8 +156,10 @@ def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
 
 
 def load_config(path: Path):
-    """The `tiltquad.config.RunConfig` of ``tiltquad fly --config FILE`` (UsageError naming
-    the file and the key)."""
+    """The `tiltquad.config.RunConfig` of ``tiltquad fly --config FILE``: a config document,
+    or a ``--metrics`` file (its ``config``). UsageError naming the file and the key."""
+    import json
+
     from ..config import RunConfig
 
     try:
@@ -165,7 +167,13 @@ def load_config(path: Path):
     except OSError as exc:
         raise UsageError(f"--config: cannot read {str(path)!r}: {exc.strerror or exc}") from None
     try:
-        return RunConfig.from_json(text)
+        data = json.loads(text)
+    except ValueError as exc:
+        raise UsageError(f"--config {str(path)!r}: not a JSON document: {exc}") from None
+    if isinstance(data, dict) and isinstance(data.get("config"), dict) and "status" in data:
+        data = data["config"]  # the metrics of a flight
+    try:
+        return RunConfig.from_dict(data)
     except ValueError as exc:
         raise UsageError(f"--config {str(path)!r}: {exc}") from None
 
