@@ -177,8 +177,9 @@ def test_a_run_that_raises_is_a_row_with_its_message():
 def test_interrupted_campaign_resumes_and_flies_each_run_once(tmp_path):
     """Ctrl-C (SIGINT to this process) once the first row is written; the rows kept, the
     resumed campaign flies only the others."""
-    spec = _spec(tmp_path, GRID.replace("duration = 0.5", "duration = 3.0").replace(
-        ', [0, 1.54, 0]', ', [0, 0.1, 0]'))
+    spec = _spec(tmp_path, GRID.replace("duration = 0.5", "duration = 2.0").replace(
+        ', [0, 1.54, 0]', ', [0, 0.1, 0]').replace(
+        'controllers = ["anc", "aftnc"]', 'controllers = ["anc"]\nseeds = [0, 1]'))
     out = tmp_path / "out"
     campaign = load_spec(spec)
     rows = out / "rows"

@@ -133,9 +133,13 @@ def _run_inline(items: list[_Item], done: Callable[[_Item, dict], None]) -> None
 
 
 def _worker_init() -> None:
-    """A pool worker leaves Ctrl-C to the parent (which stops it) and dies on SIGTERM."""
+    """A pool worker leaves Ctrl-C to the parent (which stops it), dies on SIGTERM, and runs
+    its linear algebra on one thread (the workers share the cores; as Ray's tasks do)."""
+    from threadpoolctl import threadpool_limits
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    threadpool_limits(1)
 
 
 def _pool(jobs: int) -> Any:
