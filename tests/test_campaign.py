@@ -30,6 +30,11 @@ def _spec(tmp_path: Path, text: str, name: str = "spec.toml") -> Path:
     return path
 
 
+def _finished(rows: Path) -> list[Path]:
+    """The row files in ``rows`` (not the temporary files of rows being written)."""
+    return [p for p in rows.glob("*.json") if not p.name.startswith(".")]
+
+
 def _table(folder: Path) -> list[dict]:
     import pyarrow.parquet as pq
 
@@ -192,7 +197,7 @@ def test_interrupted_campaign_resumes_and_flies_each_run_once(tmp_path):
     def press_ctrl_c():
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and armed[0]:
-            if rows.is_dir() and any(rows.glob("*.json")):
+            if rows.is_dir() and _finished(rows):
                 os.kill(os.getpid(), signal.SIGINT)
                 return
             time.sleep(0.01)
@@ -207,7 +212,7 @@ def test_interrupted_campaign_resumes_and_flies_each_run_once(tmp_path):
         armed[0] = False
         presser.join()
         signal.signal(signal.SIGINT, previous)
-    done = {p.stem: p.read_text() for p in rows.glob("*.json")}
+    done = {p.stem: p.read_text() for p in _finished(rows)}
     assert 1 <= len(done) < 6
     assert len(_table(out)) == len(done)  # the table of the finished runs, written at the stop
     assert f"{len(done)} of 6 runs done" in summary(out)

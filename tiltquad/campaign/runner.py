@@ -390,7 +390,8 @@ def run_campaign(campaign: Campaign, folder: str | os.PathLike[str], *, jobs: in
     (folder / "rows").mkdir(exist_ok=True)
     write_json(folder / "campaign.json", _header(campaign, folder))
     rows_dir = folder / "rows"
-    have = {p.stem for p in rows_dir.glob("*.json")} if resume else set()
+    have = ({p.stem for p in rows_dir.glob("*.json") if not p.name.startswith(".")}
+            if resume else set())
     items = []
     for index, config in enumerate(campaign.runs):
         text = config.to_json()
