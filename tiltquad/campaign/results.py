@@ -254,12 +254,18 @@ def summary_figure(groups: list[dict[str, Any]], group_by: tuple[str, ...],
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = ["\n".join(f"{c}={_fmt(k)}" if c != "controller" else str(k).upper()
+    def short(column: str) -> str:
+        return column.rsplit("_", 1)[-1] if len(column) > 10 else column
+
+    names = ["\n".join(str(k).upper() if c == "controller" else f"{short(c)}={_fmt(k)}"
                        for c, k in zip(group_by, g["key"])) for g in groups]
     x = list(range(1, len(groups) + 1))
-    fig, axes = plt.subplots(1, 3, figsize=(max(9.0, 1.2 * len(groups) * 3), 4.2))
-    axes[0].bar(x, [100 * (g["success"] or 0) for g in groups], color="tab:green")
-    axes[0].set_ylim(0, 105)
+    fig, axes = plt.subplots(3, 1, figsize=(max(6.0, 0.9 * len(groups) + 2.0), 9.0),
+                             sharex=True)
+    bars = axes[0].bar(x, [100 * (g["success"] or 0) for g in groups], color="tab:green")
+    axes[0].bar_label(bars, labels=[f"{100 * (g['success'] or 0):.0f} % of {g['runs']}"
+                                    for g in groups], fontsize=8)
+    axes[0].set_ylim(0, 115)
     axes[0].set_ylabel("completed runs (%)")
     axes[0].set_title("success rate")
     w = "-" if window is None else window.replace("_", "-")
@@ -268,10 +274,9 @@ def summary_figure(groups: list[dict[str, Any]], group_by: tuple[str, ...],
         ax.boxplot(data, positions=x, whis=(5, 95), showfliers=True)
         if any(g[name] for g in groups):
             ax.set_yscale("log")
-        ax.set_title(f"|{name}| RMS {w} s")
-        ax.set_ylabel(f"{unit} (completed runs)")
-    for ax in axes:
-        ax.set_xticks(x, names, fontsize=8)
+        ax.set_title(f"|{name}| RMS {w} s of the completed runs (whiskers: 5-95 %)")
+        ax.set_ylabel(unit)
+    axes[2].set_xticks(x, names, fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
