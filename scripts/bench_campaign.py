@@ -10,7 +10,8 @@
   processes: the overhead.
 
 Runs per core-second (runs / (processes x wall s)) size a study on a cluster
-(docs/campaigns.md).
+(docs/campaigns.md). On a shared machine, the medians of the ratios of the runs made one after
+the other are steadier than the ratio of the medians.
 
     python scripts/bench_campaign.py [--repeats 3]     (or scripts/bench.py --only campaign)
 """
@@ -67,10 +68,11 @@ def bench_campaign(repeats: int = 3) -> None:
             one.append(_time(campaign, fresh(), jobs=1))
             two.append(_time(campaign, fresh(), jobs=2))
         t1, t2 = statistics.median(one), statistics.median(two)
+        paired = statistics.median(a / b for a, b in zip(one, two))
         print(f"== campaign: {n} runs of 5 s ANC flights in MuJoCo (median of {repeats}) ==")
         print(f"local --jobs 1     {t1:6.2f} s   {n / t1:5.2f} runs/core-s")
         print(f"local --jobs 2     {t2:6.2f} s   {n / (2 * t2):5.2f} runs/core-s   speed-up "
-              f"{t1 / t2:.2f}x")
+              f"{t1 / t2:.2f}x (median of the paired ratios {paired:.2f}x)")
         try:
             import ray
         except ImportError:
@@ -90,8 +92,10 @@ def bench_campaign(repeats: int = 3) -> None:
             ray.shutdown()
             stop = time.perf_counter() - start
         tr, tl = statistics.median(warm), statistics.median(local)
+        paired = statistics.median(a / b for a, b in zip(warm, local))
         print(f"ray (2 CPUs)       {tr:6.2f} s   {n / (2 * tr):5.2f} runs/core-s   against "
-              f"local --jobs 2 {tl:.2f} s: overhead {100 * (tr / tl - 1):+.1f} %")
+              f"local --jobs 2 {tl:.2f} s: overhead {100 * (tr / tl - 1):+.1f} % (median of "
+              f"the paired ratios {100 * (paired - 1):+.1f} %)")
         print(f"ray start-up {init:.2f} s, first campaign (workers load the kernels) "
               f"{cold:.2f} s, shut-down {stop:.2f} s")
 
