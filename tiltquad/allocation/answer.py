@@ -28,9 +28,11 @@ from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numba import njit
 
 if TYPE_CHECKING:
     from .problem import Problem
+    from .qp import Answer as QpAnswer
     from .settings import Settings
 
 WRENCH_COMPONENTS: tuple[str, ...] = ("u_x", "u_y", "u_z", "tau_x", "tau_y", "tau_z")
@@ -179,171 +181,280 @@ def clip_held(servo: list[float], push: list[float], problem: Problem) -> None:
 def finish(
     s: Settings,
     w: np.ndarray,
-    fl: list[float],
+    fl: np.ndarray | list[float],
     problem: Problem,
     hold_servo: np.ndarray,
     hold_push: np.ndarray,
     stage: str,
     qp_step: str,
-    qp_active: list[tuple[int, bool, str] | None] | None = None,
+    qp_active: QpAnswer | list[tuple[int, bool, str] | None] | None = None,
     soft_hold: bool = False,
     boxes: list[tuple[float, float, float, float, float, float]] | None = None,
 ) -> Allocation:
-    """The answer for thrust vectors ``fl`` (3n floats, N) and the demand ``w`` (6,): the
-    commands (module docstring: atan2, held where undefined, clipped), then the achieved
-    wrench, verdict, margin and active limits.
+    """The answer for thrust vectors ``fl`` (3n, N) and the demand ``w`` (6,): the commands
+    (module docstring: atan2, held where undefined, clipped), then the achieved wrench,
+    verdict, margin and active limits, in one compiled call (`finish_kernel`).
 
     Args:
         s: the allocator's settings; problem: the healthy rotors' precomputation.
+        fl: the thrust vectors, a float64 array or a list of 3n floats.
         hold_servo, hold_push: the angles held where undefined, shape (n,), rad.
         stage, qp_step: as in `Allocation`.
-        qp_active: the QP's active constraints (from its multipliers); None: found from the
-            slacks.
+        qp_active: the QP answer (`tiltquad.allocation.qp.Answer`) whose nonzero multipliers
+            are the active constraints, or their labels (a list of
+            `tiltquad.allocation.qp.Label`); None: found from the slacks.
         soft_hold: a rotor below ``s.soft_hold`` N keeps the held angles, with the thrust of
             f along them.
         boxes: per healthy rotor (servo lo, hi, push lo, hi, thrust lo, hi) to clip to in
             place of the limits (layer 3).
     """
     n = s.n_rotors
-    hold = s.hold_thrust
-    inv_kf = s.inv_kf
-    hypot, atan2, sin, cos, sqrt = math.hypot, math.atan2, math.sin, math.cos, math.sqrt
-    servo = hold_servo.tolist()
-    push = hold_push.tolist()
-    thrust = [0.0] * n
-    speed = [0.0] * n
-    fcmd = [0.0] * (3 * n)
-    # min over limits of (distance to the limit) / T_max, exact ball: needed only when
-    # feasible, which (b) and (c) answers are not (but for borderline demands: see below).
-    with_slack = qp_step in ("", "exact")
-    slack = math.inf
+    if type(fl) is not np.ndarray:
+        fl = np.array(fl, dtype=float)
     if boxes is None:
-        rotors = problem.finish_rotors
+        table = problem.finish_table
     else:
-        rotors = [(r[0], *box) for r, box in zip(problem.fast_rotors, boxes, strict=True)]
-    soft = s.soft_hold
-    for j, slo, shi, plo, phi, tlo, thi in rotors:
-        i = j // 3
-        x, y, z = fl[j], fl[j + 1], fl[j + 2]
-        yz = hypot(y, z)
-        t = hypot(x, yz)
-        if soft_hold and t < soft[i]:
-            # A nearly idle rotor: its direction is ill defined (and cheap for the QP to
-            # swing between the corners of its tilt cone): hold the angles, keep the
-            # thrust along them (the nearest such vector; changes f by at most t).
-            a, b = servo[i], push[i]
-            cb = cos(b)
-            t = x * sin(b) - y * sin(a) * cb + z * cos(a) * cb
-            if t < 0.0:
-                t = 0.0
-        else:
-            a = atan2(-y, z) if yz > hold else servo[i]
-            b = atan2(x, yz) if t > hold else push[i]
-        a = slo if a < slo else shi if a > shi else a
-        b = plo if b < plo else phi if b > phi else b
-        t = tlo if t < tlo else thi if t > thi else t
-        servo[i], push[i], thrust[i] = a, b, t
-        speed[i] = sqrt(t * inv_kf)
-        cb = cos(b)
-        fx, fy, fz = t * sin(b), -t * sin(a) * cb, t * cos(a) * cb
-        fcmd[j], fcmd[j + 1], fcmd[j + 2] = fx, fy, fz
-        if with_slack:
-            sl = rotor_slack(s, i, t, fx, fy, fz)
-            if sl < slack:
-                slack = sl
-    if problem.failed:
-        clip_held(servo, push, problem)
-
-    f_arr = np.array(fcmd)
-    achieved = s.wrench_matrix @ f_arr
-    residual = achieved - w
-    peak = max(map(abs, residual.tolist()))
-    feasible = peak <= s.tolerance
-    if not feasible:
-        margin = -correction(s, residual, peak)
-    elif problem.nh:
-        if not with_slack:
-            for j, *_ in problem.fast_rotors:
-                t = thrust[j // 3]
-                sl = rotor_slack(s, j // 3, t, fcmd[j], fcmd[j + 1], fcmd[j + 2])
-                if sl < slack:
-                    slack = sl
-        margin = slack if slack > 0.0 else 0.0
-    else:
-        margin = 0.0
+        table = np.array([(r[0], *box) for r, box in zip(problem.fast_rotors, boxes,
+                                                           strict=True)]).reshape(-1, 7)
+        table.setflags(write=False)
+    w.setflags(write=False)
     if qp_active is None:
-        active = active_by_slack(s, fcmd, thrust, problem)
+        mode, lam, rows, codes = BY_SLACK, _NO_LAM, _NO_ROWS, s.slack_codes
+    elif type(qp_active) is tuple:  # a QP answer: its multipliers
+        qp = qp_active[2]
+        mode, lam, rows, codes = BY_MULTIPLIER, qp_active[1], qp.rows_of, qp.codes
     else:
-        active = []
+        mode, lam, rows, codes = GIVEN, _NO_LAM, _NO_ROWS, s.slack_codes
+    out = np.empty(7 * n + 12)
+    margin, feasible, mask, count = finish_kernel(fl, hold_servo, hold_push, w, table,
+                                                  problem.finish_consts, soft_hold, mode, lam,
+                                                  rows, out, codes)
+    out.setflags(write=False)  # read-only, and so are its views
+    if mode == BY_SLACK:
+        active = problem.slack_active.get(mask)
+        if active is None:
+            active = _labels_of(problem.slack_active, mask, s.slack_labels, problem.failed_names)
+    elif mode == BY_MULTIPLIER:
+        cache = qp.label_cache
+        active = None if cache is None else cache.get(mask)
+        if active is None:
+            if cache is not None:
+                active = _labels_of(cache, mask, qp.label_list, problem.failed_names)
+            else:  # labels rewritten per call (layer 3): from the constraint indices
+                names = qp.names
+                found: list[str] = []
+                for k in codes[:count].tolist():
+                    label = names[k][2]
+                    if label not in found:
+                        found.append(label)
+                active = (*found, *problem.failed_names)
+    else:
+        found = []
         idle = s.idle_thrust
+        tl = out[:n].tolist()
         for entry in qp_active:
             if entry is not None:
                 i, face, label = entry
                 # An idle rotor: every tilt face meets at the apex; not reported.
-                if not (face and thrust[i] <= idle[i]) and label not in active:
-                    active.append(label)
-    if problem.failed:
-        active.extend(problem.failed_names)
-    out = np.array(thrust + speed + servo + push)
-    out.setflags(write=False)  # read-only, and so are its views
-    f_arr.setflags(write=False)
-    achieved.setflags(write=False)
-    residual.setflags(write=False)
-    w.setflags(write=False)
+                if not (face and tl[i] <= idle[i]) and label not in found:
+                    found.append(label)
+        active = (*found, *problem.failed_names)
     return Allocation._make(
-        feasible, margin, residual, achieved, w, out[:n], out[n : 2 * n], out[2 * n : 3 * n],
-        out[3 * n :], f_arr.reshape(n, 3), tuple(active), stage, qp_step, problem.failed,
+        feasible, margin, out[7 * n + 6:], out[7 * n:7 * n + 6], w, out[:n], out[n:2 * n],
+        out[2 * n:3 * n], out[3 * n:4 * n], out[4 * n:7 * n].reshape(n, 3), active,
+        stage, qp_step, problem.failed,
     )
 
 
-def rotor_slack(s: Settings, i: int, t: float, fx: float, fy: float, fz: float) -> float:
-    """Smallest distance (N) of rotor i's thrust vector (thrust t, vector (fx, fy, fz), N) to
-    its exact limits, / T_max."""
-    tmax = s.tmax[i]
+def _labels_of(cache: dict[int, tuple[str, ...]], mask: int, labels: list[str | None],
+               failed_names: tuple[str, ...]) -> tuple[str, ...]:
+    """The active limits of a label bit mask (bit b: ``labels[b]``), then the failed rotors'
+    names, remembered in ``cache`` (a few thousand masks at most)."""
+    if len(cache) >= LABEL_CACHE:
+        cache.clear()
+    active = cache[mask] = (*(labels[b] for b in range(len(labels)) if mask >> b & 1),
+                            *failed_names)
+    return active
+
+
+#: How `finish_kernel` finds the active limits: from the slacks (`SLACK_KINDS` codes), from a
+#: QP answer's nonzero multipliers (constraint indices), or not at all (given by the caller).
+BY_SLACK, BY_MULTIPLIER, GIVEN = 0, 1, 2
+#: Codes of the limits found by slack: rotor i's limit k is code SLACK_KINDS i + k (k = 0:
+#: thrust_min, 1: thrust_max, 2..5: its tilt faces in order).
+SLACK_KINDS = 6
+#: Columns of `Settings.finish_rotor`: T_max, 1 / T_max, soft hold, idle thrust (N, 1/N, N,
+#: N), the number of tilt faces, then up to 4 face normals (x, y, z each).
+FINISH_COLUMNS = 5 + 12
+#: Distinct labels a label bit mask can hold (an int64's bits).
+MASK_BITS = 63
+LABEL_CACHE = 4096  # label tuples remembered per workspace (then forgotten and rebuilt)
+_NO_LAM = np.zeros(0)
+_NO_ROWS = np.zeros((3, 0), dtype=np.int64)
+_NO_ROWS.setflags(write=False)
+
+
+def finish_consts(s: Settings, failed_table: np.ndarray) -> np.ndarray:
+    """`finish_kernel`'s constants of one set of healthy rotors in one read-only array:
+    [`Settings.finish_rotor` (n x `FINISH_COLUMNS`); hold_thrust, 1 / k_f, T_min,
+    tolerance; A (6 x 3n); the intact vehicle's A^+ (3n x 6); per failed rotor (i, servo
+    lo, hi, push lo, hi)], each flattened by rows."""
+    out = np.concatenate([s.finish_rotor.ravel(), s.finish_scalars, s.wrench_matrix.ravel(),
+                          s.pinv_full.ravel(), failed_table.ravel()])
+    out.setflags(write=False)
+    return out
+
+
+@njit(cache=True)
+def _slack(rc, tmin, i, t, fx, fy, fz):
+    """Rotor i's thrust vector's smallest distance to its exact limits, / T_max (rc:
+    `Settings.finish_rotor`)."""
+    tmax = rc[i, 0]
     sl = tmax - t
-    if fz - s.thrust_min < sl:
-        sl = fz - s.thrust_min
-    for gx, gy, gz in s.faces_py[i]:
-        sf = -(gx * fx + gy * fy + gz * fz)
+    if fz - tmin < sl:
+        sl = fz - tmin
+    for k in range(int(rc[i, 4])):
+        sf = -(rc[i, 5 + 3 * k] * fx + rc[i, 6 + 3 * k] * fy + rc[i, 7 + 3 * k] * fz)
         if sf < sl:
             sl = sf
     return sl / tmax
 
 
-def active_by_slack(
-    s: Settings, fcmd: list[float], thrust: list[float], problem: Problem
-) -> list[str]:
-    """Limits within 1e-7 T_max of their bound, for answers that did not come from a QP."""
-    active = []
-    tmin = s.thrust_min
-    for j, tmax, *_ in problem.fast_rotors:
+@njit(cache=True)
+def finish_kernel(fl, hold_servo, hold_push, w, table, consts, soft_hold, mode, lam, rows, out,
+                  codes):
+    """`finish`'s arithmetic (n rotors, m QP constraints).
+
+    Args:
+        fl: thrust vectors (3n,), N; hold_servo, hold_push: (n,), rad; w: the demand (6,).
+        table: per healthy rotor (3 i, servo lo, hi, push lo, hi, thrust lo, hi), (n_h, 7).
+        consts: `finish_consts`.
+        soft_hold: as in `finish`.
+        mode: `BY_SLACK`, `BY_MULTIPLIER` (lam: the multipliers (m,), rows: per constraint
+            its rotor (-1: none), whether it is a tilt face and its label's bit (-1: none),
+            (3, m)) or `GIVEN`.
+        out: (7 n + 12,) <- [thrust (N); speed (rad/s); servo; push (rad); f (3n, N);
+            achieved (6); residual (6)].
+        codes: (>= m, >= 6 n) <- the active limits' codes (`BY_SLACK`) or constraint
+            indices (`BY_MULTIPLIER`, tilt faces of idle rotors left out).
+
+    Returns:
+        (margin, feasible, the codes' label bit mask, the number of codes written).
+    """
+    n = hold_servo.shape[0]
+    o = n * FINISH_COLUMNS
+    rc = consts[:o].reshape(n, FINISH_COLUMNS)
+    hold, inv_kf, tmin, tol = consts[o], consts[o + 1], consts[o + 2], consts[o + 3]
+    o += 4
+    a = consts[o:o + 18 * n].reshape(6, 3 * n)
+    pinv = consts[o + 18 * n:o + 36 * n].reshape(3 * n, 6)
+    failed_table = consts[o + 36 * n:].reshape(-1, 5)
+    for i in range(n):
+        out[i] = 0.0
+        out[n + i] = 0.0
+        out[2 * n + i] = hold_servo[i]
+        out[3 * n + i] = hold_push[i]
+    for j in range(3 * n):
+        out[4 * n + j] = 0.0
+    slack = math.inf
+    for r in range(table.shape[0]):
+        j = int(table[r, 0])
+        slo, shi, plo, phi, tlo, thi = (table[r, 1], table[r, 2], table[r, 3], table[r, 4],
+                                        table[r, 5], table[r, 6])
         i = j // 3
-        limit = 1e-7 * tmax
-        fx, fy, fz = fcmd[j], fcmd[j + 1], fcmd[j + 2]
-        if fz - tmin <= limit:
-            active.append(f"thrust_min[{i}]")
-        if tmax - thrust[i] <= limit:
-            active.append(f"thrust_max[{i}]")
-        if thrust[i] > s.idle_thrust[i]:
-            for (gx, gy, gz), name in zip(s.faces_py[i], s.face_names[i], strict=True):
-                if -(gx * fx + gy * fy + gz * fz) <= limit:
-                    active.append(f"{name}[{i}]")
-    return active
-
-
-def correction(s: Settings, residual: np.ndarray, scale: float) -> float:
-    """max_i ||(A^+ r)_i|| / T_max,i for the intact vehicle, finite for any finite r
-    (scale = max |r_k| > 0)."""
-    if scale > 1e150:  # keep the product finite
-        c = (s.pinv_full @ (residual * (1e150 / scale))).tolist()
-        factor = scale / 1e150
+        x, y, z = fl[j], fl[j + 1], fl[j + 2]
+        yz = math.hypot(y, z)
+        t = math.hypot(x, yz)
+        if soft_hold and t < rc[i, 2]:
+            # A nearly idle rotor: its direction is ill defined (and cheap for the QP to
+            # swing between the corners of its tilt cone): hold the angles, keep the
+            # thrust along them (the nearest such vector; changes f by at most t).
+            al, be = out[2 * n + i], out[3 * n + i]
+            cb = math.cos(be)
+            t = x * math.sin(be) - y * math.sin(al) * cb + z * math.cos(al) * cb
+            if t < 0.0:
+                t = 0.0
+        else:
+            al = math.atan2(-y, z) if yz > hold else out[2 * n + i]
+            be = math.atan2(x, yz) if t > hold else out[3 * n + i]
+        al = slo if al < slo else shi if al > shi else al
+        be = plo if be < plo else phi if be > phi else be
+        t = tlo if t < tlo else thi if t > thi else t
+        out[2 * n + i], out[3 * n + i], out[i] = al, be, t
+        out[n + i] = math.sqrt(t * inv_kf)
+        cb = math.cos(be)
+        fx, fy, fz = t * math.sin(be), -t * math.sin(al) * cb, t * math.cos(al) * cb
+        out[4 * n + j], out[4 * n + j + 1], out[4 * n + j + 2] = fx, fy, fz
+        sl = _slack(rc, tmin, i, t, fx, fy, fz)
+        if sl < slack:
+            slack = sl
+    for r in range(failed_table.shape[0]):
+        i = int(failed_table[r, 0])
+        out[2 * n + i] = min(max(out[2 * n + i], failed_table[r, 1]), failed_table[r, 2])
+        out[3 * n + i] = min(max(out[3 * n + i], failed_table[r, 3]), failed_table[r, 4])
+    ach, res = 7 * n, 7 * n + 6
+    peak = 0.0
+    for k in range(6):
+        acc = 0.0
+        for j in range(3 * n):
+            acc += a[k, j] * out[4 * n + j]
+        out[ach + k] = acc
+        out[res + k] = acc - w[k]
+        if abs(out[res + k]) > peak:
+            peak = abs(out[res + k])
+    feasible = peak <= tol
+    if not feasible:
+        # -max_i ||(A^+ r)_i|| / T_max,i, finite for any finite r.
+        scale, factor = 1.0, 1.0
+        if peak > 1e150:  # keep the product finite
+            scale, factor = 1e150 / peak, peak / 1e150
+        value = 0.0
+        for i in range(n):
+            c0, c1, c2 = 0.0, 0.0, 0.0
+            for k in range(6):
+                rk = out[res + k] * scale
+                c0 += pinv[3 * i, k] * rk
+                c1 += pinv[3 * i + 1, k] * rk
+                c2 += pinv[3 * i + 2, k] * rk
+            v = math.hypot(math.hypot(c0, c1), c2) * rc[i, 1]
+            if v > value:
+                value = v
+        margin = -min(value * factor, _FLOAT_MAX)
+    elif table.shape[0]:
+        margin = slack if slack > 0.0 else 0.0
     else:
-        c = (s.pinv_full @ residual).tolist()
-        factor = 1.0
-    hypot, inv = math.hypot, s.inv_tmax
-    value = 0.0
-    for i in range(s.n_rotors):
-        v = hypot(c[3 * i], c[3 * i + 1], c[3 * i + 2]) * inv[i]
-        if v > value:
-            value = v
-    return min(value * factor, _FLOAT_MAX)
+        margin = 0.0
+    count = 0
+    mask = 0
+    if mode == BY_SLACK:
+        for r in range(table.shape[0]):
+            j = int(table[r, 0])
+            i = j // 3
+            tmax = rc[i, 0]
+            limit = 1e-7 * tmax
+            fx, fy, fz = out[4 * n + j], out[4 * n + j + 1], out[4 * n + j + 2]
+            t = out[i]
+            first = SLACK_KINDS * i
+            if fz - tmin <= limit:
+                mask |= 1 << first
+            if tmax - t <= limit:
+                mask |= 1 << (first + 1)
+            if t > rc[i, 3]:
+                for k in range(int(rc[i, 4])):
+                    if -(rc[i, 5 + 3 * k] * fx + rc[i, 6 + 3 * k] * fy
+                         + rc[i, 7 + 3 * k] * fz) <= limit:
+                        mask |= 1 << (first + 2 + k)
+    elif mode == BY_MULTIPLIER:
+        for k in range(lam.shape[0]):
+            if lam[k] != 0.0:
+                i = rows[0, k]
+                if i < 0:
+                    continue
+                # An idle rotor: every tilt face meets at the apex; not reported.
+                if rows[1, k] and out[i] <= rc[i, 3]:
+                    continue
+                codes[count] = k
+                count += 1
+                if rows[2, k] >= 0:
+                    mask |= 1 << rows[2, k]
+    return margin, feasible, mask, count

@@ -24,6 +24,7 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 
 from .qp import TORQUE_WEIGHT
 
@@ -44,16 +45,24 @@ SOFT_HOLD = 1e-3  # of T_max: a saturated answer's rotor below it keeps the prev
 
 
 class Continuity:
-    """The continuity term of one call: M (the metric, built at angles and thrusts ``at``),
-    the QP matrices with it, and the linear term M f_prev."""
+    """The continuity term of one set of healthy rotors (3 n_h variables), its buffers
+    rewritten in place by `continuity_kernel`: M (the metric, built at the angles and thrusts
+    ``at``, (n_h, 3)), the QP matrices with it (``h``: [H_a, H_b, H_c, H_a + M, H_b + M,
+    H_c + M / W], of which ``h_a``, ``h_b``, ``h_c`` are the last three), the metric's
+    ``version`` (new with each M) and the linear term ``lin`` = M f_prev."""
 
-    __slots__ = ("at", "m", "h_a", "h_b", "h_c", "version", "lin")
+    __slots__ = ("at", "m", "h", "h_a", "h_b", "h_c", "version", "lin", "built")
 
-    def __init__(self, at: list[tuple[float, float, float]], m: np.ndarray, h_a: np.ndarray,
-                 h_b: np.ndarray, h_c: np.ndarray, version: int) -> None:
-        self.at, self.m, self.h_a, self.h_b, self.h_c = at, m, h_a, h_b, h_c
-        self.version = version
-        self.lin = np.zeros(0)
+    def __init__(self, problem: Problem) -> None:
+        nx = 3 * problem.nh
+        self.at = np.zeros((problem.nh, 3))
+        self.m = np.zeros((nx, nx))
+        self.h = np.zeros((6, nx, nx))
+        self.h[0], self.h[1], self.h[2] = problem.h_a, problem.h_b, problem.h_c
+        self.h_a, self.h_b, self.h_c = self.h[3], self.h[4], self.h[5]
+        self.lin = np.zeros(nx)
+        self.version = 0
+        self.built = False  # M is built (and the QP matrices with it)
 
 
 def continuity_term(s: Settings, previous: Allocation, problem: Problem) -> Continuity:
@@ -61,29 +70,57 @@ def continuity_term(s: Settings, previous: Allocation, problem: Problem) -> Cont
     (module docstring), from the metric cached on ``problem`` when no rotor's previous angles
     moved more than `METRIC_ANGLE` from those it was built at, nor its floored thrust by more
     than `METRIC_THRUST` relative; else a new metric."""
-    servo, push, thrust = (previous.servo.tolist(), previous.push.tolist(),
-                           previous.thrust.tolist())
-    floor = s.continuity_floor
-    healthy = problem.healthy
-    cache = problem.continuity
-    if cache is not None:
-        for (a0, b0, t0), i in zip(cache.at, healthy, strict=True):
+    cont = problem.continuity
+    if cont is None:
+        cont = problem.continuity = Continuity(problem)
+    if continuity_kernel(previous.servo, previous.push, previous.thrust, previous.f,
+                         problem.cols, s.continuity_floor, s.continuity_scale, problem.mu,
+                         cont.built, cont.at, cont.m, cont.h, cont.lin):
+        cont.built = True
+        problem.metric_version += 1
+        cont.version = problem.metric_version
+    return cont
+
+
+@njit(cache=True)
+def continuity_kernel(servo, push, thrust, f_prev, cols, floor, scale, mu, built, at, m, h,
+                      lin):
+    """`continuity_term`'s arithmetic: the metric M (and ``at``, and h[3:] from h[:3]) rebuilt
+    in place unless ``built`` and no rotor moved past the thresholds since, then
+    lin = M f_prev.
+
+    Args:
+        servo, push, thrust: the previous commands, (n,), rad and N; f_prev: its thrust
+            vectors, (n, 3), N; cols: the healthy rotors' 3 n_h columns of A.
+        floor, scale: per rotor the thrust floor and T_s, N (`Settings.continuity_floor`,
+            ``continuity_scale``); mu: the weight.
+        at (n_h, 3), m (3 n_h, 3 n_h), h (6, 3 n_h, 3 n_h), lin (3 n_h,): `Continuity`'s.
+
+    Returns:
+        True if M was rebuilt.
+    """
+    nh = cols.shape[0] // 3
+    stale = not built
+    if not stale:
+        for k in range(nh):
+            i = cols[3 * k] // 3
             t = thrust[i] if thrust[i] > floor[i] else floor[i]
-            if (abs(servo[i] - a0) > METRIC_ANGLE or abs(push[i] - b0) > METRIC_ANGLE
+            t0 = at[k, 2]
+            if (abs(servo[i] - at[k, 0]) > METRIC_ANGLE or abs(push[i] - at[k, 1]) > METRIC_ANGLE
                     or abs(t - t0) > METRIC_THRUST * t0):
-                cache = None
+                stale = True
                 break
-    if cache is None:
-        mu = problem.mu
-        scale = s.continuity_scale
-        sin, cos = math.sin, math.cos
-        blocks: list[float] = []
-        at = []
-        for i in healthy:
+    if stale:
+        nx = 3 * nh
+        for r in range(nx):
+            for c in range(nx):
+                m[r, c] = 0.0
+        for k in range(nh):
+            i = cols[3 * k] // 3
             a, b = servo[i], push[i]
             t = thrust[i] if thrust[i] > floor[i] else floor[i]
-            at.append((a, b, t))
-            sa, ca, sb, cb = sin(a), cos(a), sin(b), cos(b)
+            at[k, 0], at[k, 1], at[k, 2] = a, b, t
+            sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
             d0, d1, d2 = sb, -sa * cb, ca * cb  # thrust axis
             e1, e2 = -ca, -sa  # servo tangent (0, e1, e2)
             g0, g1, g2 = cb, sa * sb, -ca * sb  # push tangent
@@ -95,13 +132,17 @@ def continuity_term(s: Settings, previous: Allocation, problem: Problem) -> Cont
             m11 = mu * (d1 * d1 + wa * e1 * e1 + wb * g1 * g1)
             m12 = mu * (d1 * d2 + wa * e1 * e2 + wb * g1 * g2)
             m22 = mu * (d2 * d2 + wa * e2 * e2 + wb * g2 * g2)
-            blocks += (m00, m01, m02, m01, m11, m12, m02, m12, m22)
-        m = np.zeros((3 * problem.nh, 3 * problem.nh))
-        m.flat[problem.block_index] = blocks
-        problem.metric_version += 1
-        cache = problem.continuity = Continuity(
-            at, m, problem.h_a + m, problem.h_b + m, problem.h_c + m / TORQUE_WEIGHT,
-            problem.metric_version)
-    f_prev = previous.f.reshape(-1)
-    cache.lin = cache.m @ (f_prev[problem.cols] if problem.failed else f_prev)
-    return cache
+            o = 3 * k
+            m[o, o], m[o, o + 1], m[o, o + 2] = m00, m01, m02
+            m[o + 1, o], m[o + 1, o + 1], m[o + 1, o + 2] = m01, m11, m12
+            m[o + 2, o], m[o + 2, o + 1], m[o + 2, o + 2] = m02, m12, m22
+        for r in range(nx):
+            for c in range(nx):
+                h[3, r, c] = h[0, r, c] + m[r, c]
+                h[4, r, c] = h[1, r, c] + m[r, c]
+                h[5, r, c] = h[2, r, c] + m[r, c] / TORQUE_WEIGHT
+    for r in range(3 * nh):  # M is block diagonal: row r meets its rotor's block only
+        k = r // 3
+        i, o = cols[3 * k] // 3, 3 * k
+        lin[r] = m[r, o] * f_prev[i, 0] + m[r, o + 1] * f_prev[i, 1] + m[r, o + 2] * f_prev[i, 2]
+    return stale

@@ -83,7 +83,7 @@ def lift_floor(
     top = lift_support(problem, up) - 1e-6 * s.tmax_sum
     target = min(float(wq[:3] @ up), s.lift_floor, top)
     if step == "torque_first" and (
-            float(g @ np.array(answer[0])) >= target - 1e-9 * (1.0 + abs(target))):
+            float(g @ answer[0]) >= target - 1e-9 * (1.0 + abs(target))):
         return answer, step
     qp_b, qp_t = lift_workspaces(problem)
     for qp in (qp_b, qp_t):
@@ -102,6 +102,6 @@ def lift_floor(
     least = qp_t.solve_all(-(problem.a_tau_t @ wq[3:]), None, problem.h_torque_level)
     if least is None:
         return answer, step  # not expected: the answer without the floor
-    tau = problem.a[3:] @ np.array(least[0])
+    tau = problem.a[3:] @ least[0]
     floored = qp_b.solve_all(q_b, problem.torque_basis_t @ tau, h_b)
     return (floored if floored is not None else least), "weighted"

@@ -5,8 +5,7 @@ lift floor's and layer 3's workspaces (docs/allocation.md, "Layers").
 With the healthy rotors' columns A_h = [A_u; A_tau] of A (u force, tau torque rows), the
 demand-to-QP-data maps are linear and precomputed: QP (b) takes q = -A_u^T u and
 e = Q_tau^T tau, QP (c) q = -(A_tau^T tau + A_u^T u / W), Q_tau an orthonormal basis of the
-range of A_tau (`range_basis`). The continuity metric's blocks go in the 3 x 3 diagonal blocks
-of a (3 n_h x 3 n_h) matrix (``block_index``).
+range of A_tau (`range_basis`).
 """
 
 from __future__ import annotations
@@ -15,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .answer import finish_consts
 from .pinv import FastPath, fast_matrix
 from .polytope import (
     rotor_vertices,
@@ -22,7 +22,7 @@ from .polytope import (
     stacked_points,
     support_in_directions,
 )
-from .qp import DAQP_SETTINGS, EPS_REG, INF, TORQUE_DIRECTIONS, TORQUE_WEIGHT, Qp
+from .qp import DAQP_SETTINGS, EPS_REG, INF, TORQUE_DIRECTIONS, TORQUE_WEIGHT, DemandData, Qp
 
 if TYPE_CHECKING:
     from .continuity import Continuity
@@ -74,6 +74,14 @@ class Problem:
             (j, slo, shi, plo, phi, s.thrust_min, tmax)
             for j, tmax, slo, shi, plo, phi in self.fast_rotors
         )
+        # The same as arrays for `tiltquad.allocation.answer.finish_kernel`, and per failed
+        # rotor (i, servo lo, hi, push lo, hi).
+        self.finish_table = np.array(self.finish_rotors, dtype=float).reshape(-1, 7)
+        self.failed_table = np.array(self.failed_limits, dtype=float).reshape(-1, 5)
+        self.finish_table.setflags(write=False)
+        self.failed_table.setflags(write=False)
+        self.finish_consts = finish_consts(s, self.failed_table)
+        self.slack_active: dict[int, tuple[str, ...]] = {}  # label tuples by bit mask
         self.fast_path: FastPath | None = None
         self.continuity: Continuity | None = None  # the last continuity metric
         self.separator: np.ndarray | None = None  # the last saturated answer's normal
@@ -161,10 +169,6 @@ class Problem:
         self.lift_setup = (h_b, e_b, h_c, g, g_upper, bound_lo, bound_hi, settings,
                            bound_names, g_names)
         self.zero_q = np.zeros(3 * nh)
-        # Flat indices of the 3 x 3 diagonal blocks of a (3 nh x 3 nh) matrix, rotor by rotor.
-        self.block_index = np.array(
-            [(3 * s_ + r) * 3 * nh + 3 * s_ + c for s_ in range(nh) for r in range(3)
-             for c in range(3)], dtype=int)
 
         self.cols_list = self.cols.tolist()
         # Demand -> QP data in one product: (b) [q; e] and (c) q.
@@ -179,19 +183,22 @@ class Problem:
         blocks = [a[:, 3 * slot : 3 * slot + 3] for slot in range(nh)]
         support = support_in_directions(directions, [b[3:] for b in blocks], vertices)
         self.torque_dirs = directions @ pick_tau  # (M, 6): d . tau = torque_dirs @ w
-        self.torque_support = support.tolist()
+        self.torque_support = support
+        self.torque_support.setflags(write=False)
         # The same for whole wrenches, in any one direction (`qp.separated`): rows A_i v.
         self.wrench_points, self.wrench_shape = stacked_points(blocks, vertices, 6)
         # Body-frame thrust vectors R_i v of every rotor's QP-set vertices v, for the support
         # function of the attainable force in a direction (`lift.lift_support`).
         self.force_points = np.ascontiguousarray(self.wrench_points[:, :3])
+        # Scratch of the per-call kernels: the demand's QP data, the separator.
+        self.demand = DemandData(3 * nh, self.torque_basis_t.shape[0])
+        self.separator_buffer = np.zeros(6)
 
-    def full_f(self, xl: list[float]) -> list[float]:
+    def full_f(self, x: np.ndarray) -> np.ndarray:
         """The QP variables (healthy rotors, 3 n_h) as 3n thrust-vector components (zeros on
-        failed rotors)."""
+        failed rotors), an array."""
         if not self.failed:
-            return xl
-        fl = [0.0] * self.n_f
-        for k, c in enumerate(self.cols_list):
-            fl[c] = xl[k]
+            return x
+        fl = np.zeros(self.n_f)
+        fl[self.cols] = x
         return fl

@@ -25,14 +25,14 @@ saturated answer (`separated`, from that answer's KKT conditions, `remember_norm
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
+from numba import njit
 
-from .polytope import support_of_points
+from .answer import MASK_BITS
 
 if TYPE_CHECKING:
     from .answer import Allocation
@@ -51,9 +51,9 @@ NEAR_FEASIBLE = 1e-2
 TORQUE_DIRECTIONS = 64  # directions of the torque support check (speed only)
 DAQP_SETTINGS = {"primal_tol": 1e-10, "iter_limit": 2000}  # DAQP's, for every workspace
 
-#: A QP answer: the minimiser x (a list, 3 n_h), the multipliers (bounds, equalities, rows),
+#: A QP answer: the minimiser x (an array, 3 n_h), the multipliers (bounds, equalities, rows),
 #: the workspace that solved it and the optimal cost.
-Answer = tuple[list[float], np.ndarray, "Qp", float]
+Answer = tuple[np.ndarray, np.ndarray, "Qp", float]
 #: Per constraint (bounds, equalities, rows): (rotor, is a tilt face, label), or None.
 Label = tuple[int, bool, str] | None
 
@@ -92,6 +92,26 @@ class Qp:
         self.lower = np.concatenate([bound_lo, np.zeros(n_eq), np.full(len(g_upper), -INF)])
         # Per constraint (bounds, equalities, rows): (rotor, is a tilt face, label) or None.
         self.names: list[Label] = bound_names + [None] * n_eq + g_names
+        # The same for `tiltquad.allocation.answer.finish_kernel`: per constraint its rotor
+        # (-1: none), whether it is a tilt face and the bit of its label in ``label_list``
+        # (-1: none; layer 3 rewrites its labels, not the rotors and faces, and has no
+        # label bits: ``label_cache`` None); the active labels by bit mask; scratch for the
+        # active constraints' indices.
+        self.label_list: list[str] = []
+        bits: dict[str, int] = {}
+        rows_of = []
+        for name in self.names:
+            if name is None:
+                rows_of.append((-1, 0, -1))
+                continue
+            bit = bits.setdefault(name[2], len(bits))
+            rows_of.append((name[0], int(name[1]), bit if bit < MASK_BITS else -1))
+        self.label_list = list(bits)
+        self.rows_of = np.array(rows_of, dtype=np.int64).reshape(-1, 3).T.copy()
+        self.rows_of.setflags(write=False)
+        self.label_cache: dict[int, tuple[str, ...]] | None = (
+            {} if len(bits) <= MASK_BITS else None)
+        self.codes = np.zeros(len(self.names), dtype=np.int64)
         sense = np.zeros(len(self.upper), dtype=np.int32)
         sense[self.eq] = 5  # equality
         self.h_version = 0  # the continuity metric its H holds (layer 2's prox workspaces)
@@ -139,13 +159,19 @@ class Qp:
         x, fval, exitflag, info = self.model.solve()
         if exitflag != 1:
             return None
-        xl = x.tolist()
-        if not math.isfinite(sum(xl)):
+        if not math.isfinite(sum(x.tolist())):
             return None
-        return xl, info["lam"], self, fval
+        return x, info["lam"], self, fval
 
 
-def active_rows(answer: Answer) -> list[Label]:
+def active_rows(answer: Answer) -> Answer:
+    """What `tiltquad.allocation.answer.finish` reads the active constraints from: the answer
+    itself (its nonzero multipliers, labelled by its workspace's ``names``; see
+    `active_labels` for the labels themselves)."""
+    return answer
+
+
+def active_labels(answer: Answer) -> list[Label]:
     """The labels of the constraints with nonzero multipliers."""
     names = answer[2].names
     return [names[k] for k in np.flatnonzero(answer[1]).tolist()]
@@ -172,22 +198,16 @@ def layer2_plain(
         answer = solve_exact(s, wq, problem)
     if answer is None:
         step = "weighted"
-        reach = (problem.torque_dirs @ wq).tolist()
-        if max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak:
-            qb = problem.torque_map @ wq
-            nx = 3 * problem.nh
-            answer = problem.qp_torque.solve(qb[:nx], qb[nx:])
+        d = problem.demand
+        if demand_data(wq, problem.torque_dirs, problem.torque_support, problem.torque_map,
+                       problem.weighted_map, _NO_LIN, 1e-9 * peak, d.buffer):
+            answer = problem.qp_torque.solve(d.q_b, d.e_b)
             step = "torque_first"
         if answer is None:
-            answer = problem.qp_weighted.solve(problem.weighted_map @ wq, None)
+            answer = problem.qp_weighted.solve(d.q_c, None)
             step = "weighted"
         elif not exact_first:
-            # ||A_u x - u||^2 = 2 fval + ||u||^2 - eps ||x||^2 (fval of QP (b)).
-            xl, fval = answer[0], answer[3]
-            u2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2] if wq is w else float(
-                wq[:3] @ wq[:3])
-            err2 = 2.0 * fval + u2 - EPS_REG * sum(v * v for v in xl)
-            if err2 <= NEAR_FEASIBLE * NEAR_FEASIBLE:
+            if force_error2(answer, wl, wq, w) <= NEAR_FEASIBLE * NEAR_FEASIBLE:
                 exact = solve_exact(s, wq, problem)
                 if exact is not None:
                     answer, step = exact, "exact"
@@ -200,7 +220,7 @@ def solve_exact(s: Settings, wq: np.ndarray, problem: Problem) -> Answer | None:
     answer = problem.qp_exact.solve(None, wq if problem.fast else problem.range_basis_t @ wq)
     if answer is None:
         return None
-    if not problem.fast and np.abs(problem.a @ np.array(answer[0]) - wq).max() > s.tolerance:
+    if not problem.fast and np.abs(problem.a @ answer[0] - wq).max() > s.tolerance:
         return None
     return answer
 
@@ -231,12 +251,11 @@ def layer2(
         prepare: with ``qps``, called on a workspace before each of its solves (layer 3
             writes its rows of this call).
     """
-    nx = 3 * problem.nh
     if cont is not None:
-        lin = cont.lin
+        lin, version = cont.lin, cont.version
         q_a = -lin
     else:
-        lin = q_a = None
+        lin, version, q_a = _NO_LIN, None, None
     if qps is None:
         if cont is None:
             qp_a, qp_b, qp_c = problem.qp_exact, problem.qp_torque, problem.qp_weighted
@@ -245,38 +264,20 @@ def layer2(
                                 problem.qp_weighted_prox)
     else:
         qp_a, qp_b, qp_c = qps
+        version = None
     if cont is None:  # the rate workspaces always take H (one update with A)
         h_a, h_b, h_c = ((None, None, None) if qps is None
                          else (problem.h_a, problem.h_b, problem.h_c))
     else:
         h_a, h_b, h_c = cont.h_a, cont.h_b, cont.h_c
     e_a = wq if problem.fast else problem.range_basis_t @ wq
-    if qps is None and cont is None:
-        def run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None,
-                h: np.ndarray | None) -> Answer | None:
-            return qp.solve(q, e, h)
-    elif qps is None:
-        version = cont.version
-
-        def run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None,
-                h: np.ndarray | None) -> Answer | None:
-            # H only when the metric changed since this workspace's last solve.
-            if qp.h_version == version:
-                return qp.solve(q, e, None)
-            qp.h_version = version
-            return qp.solve(q, e, h)
-    else:
-        def run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None,
-                h: np.ndarray | None) -> Answer | None:
-            prepare(qp)
-            return qp.solve_all(q if q is not None else problem.zero_q, e, h)
+    zero_q = problem.zero_q
 
     def solve_exact() -> Answer | None:
-        answer = run(qp_a, q_a, e_a, h_a)
+        answer = _run(qp_a, q_a, e_a, h_a, version, prepare, zero_q)
         if answer is None:
             return None
-        if not problem.fast and (np.abs(problem.a @ np.array(answer[0]) - wq).max()
-                                 > s.tolerance):
+        if not problem.fast and (np.abs(problem.a @ answer[0] - wq).max() > s.tolerance):
             return None
         return answer
 
@@ -288,32 +289,31 @@ def layer2(
         answer = solve_exact()
     if answer is None:
         step = "weighted"
-        reach = (problem.torque_dirs @ wq).tolist()
-        if start != "weighted" and (
-            max(map(operator.sub, reach, problem.torque_support)) <= 1e-9 * peak
-        ):
-            qb = problem.torque_map @ wq
+        d = problem.demand
+        reachable = demand_data(wq, problem.torque_dirs, problem.torque_support,
+                                problem.torque_map, problem.weighted_map, lin, 1e-9 * peak,
+                                d.buffer)
+        if start != "weighted" and reachable:
             if cont is None:
-                answer = run(qp_b, qb[:nx], qb[nx:], h_b)
+                answer = _run(qp_b, d.q_b, d.e_b, h_b, version, prepare, zero_q)
             elif exact_first or start == "torque_first":
-                answer = run(qp_b, qb[:nx] - lin, qb[nx:], h_b)
+                answer = _run(qp_b, d.q_b_lin, d.e_b, h_b, version, prepare, zero_q)
             else:
                 # With the continuity term (b)'s force error is not the least one, so it
                 # cannot rule (a) out: (b) without it decides whether (a) is tried.
-                plain = (problem.qp_torque.solve(qb[:nx], qb[nx:]) if qps is None else
-                         run(qp_b, qb[:nx], qb[nx:], problem.h_b))
+                plain = (problem.qp_torque.solve(d.q_b, d.e_b) if qps is None else
+                         _run(qp_b, d.q_b, d.e_b, problem.h_b, None, prepare, zero_q))
                 if plain is not None and force_error2(plain, wl, wq, w) <= (
                         NEAR_FEASIBLE * NEAR_FEASIBLE):
                     answer = solve_exact()
                     if answer is not None:
                         return answer, "exact"
-                answer = run(qp_b, qb[:nx] - lin, qb[nx:], h_b) if plain is not None else None
+                answer = (_run(qp_b, d.q_b_lin, d.e_b, h_b, version, prepare, zero_q)
+                          if plain is not None else None)
             step = "torque_first"
         if answer is None:
-            q_c = problem.weighted_map @ wq
-            if cont is not None:
-                q_c = q_c - lin / TORQUE_WEIGHT
-            answer = run(qp_c, q_c, None, h_c)
+            answer = _run(qp_c, d.q_c if cont is None else d.q_c_lin, None, h_c, version,
+                          prepare, zero_q)
             step = "weighted"
         elif not exact_first and start != "torque_first" and cont is None:
             if force_error2(answer, wl, wq, w) <= NEAR_FEASIBLE * NEAR_FEASIBLE:
@@ -321,6 +321,22 @@ def layer2(
                 if exact is not None:
                     answer, step = exact, "exact"
     return answer, step
+
+
+def _run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None, h: np.ndarray | None,
+         version: int | None, prepare: Callable[[Qp], None] | None,
+         zero_q: np.ndarray) -> Answer | None:
+    """One solve of `layer2`: with ``prepare`` (layer 3) the workspace's rows written first
+    and every datum updated; else with H only when the continuity metric ``version`` (None:
+    no continuity term, H as given) changed since this workspace's last solve."""
+    if prepare is not None:
+        prepare(qp)
+        return qp.solve_all(q if q is not None else zero_q, e, h)
+    if version is not None:
+        if qp.h_version == version:
+            return qp.solve(q, e, None)
+        qp.h_version = version
+    return qp.solve(q, e, h)
 
 
 def separated(wq: np.ndarray, peak: float, previous: Allocation, problem: Problem) -> bool:
@@ -332,8 +348,8 @@ def separated(wq: np.ndarray, peak: float, previous: Allocation, problem: Proble
     d = problem.separator
     if d is None or previous.feasible:
         return False
-    support = support_of_points(problem.wrench_points, problem.wrench_shape, d)
-    return float(wq @ d) > support + 1e-9 * (1.0 + peak)
+    return support_gap(problem.wrench_points, problem.wrench_shape[1], d, wq) > 1e-9 * (
+        1.0 + peak)
 
 
 def remember_normal(answer: Answer, step: str, wq: np.ndarray, problem: Problem) -> None:
@@ -341,20 +357,117 @@ def remember_normal(answer: Answer, step: str, wq: np.ndarray, problem: Problem)
     `separated`: from the KKT conditions, A^T d is in the normal cone of the limits at
     x, with d = [u - A_u x; -Q_tau lambda_eq] for QP (b) (lambda_eq: the multipliers of
     Q_tau^T A_tau f = Q_tau^T tau) and d = [(u - A_u x) / W; tau - A_tau x] for (c)."""
-    x = np.array(answer[0])
-    if step == "torque_first":
-        lam = answer[1][answer[2].eq]
-        d = np.concatenate([wq[:3] - problem.a[:3] @ x, -(problem.torque_basis_t.T @ lam)])
-    else:
-        d = wq - problem.a @ x
-        d[:3] *= 1.0 / TORQUE_WEIGHT
-    norm = math.sqrt(float(d @ d))
-    problem.separator = d / norm if norm > 0.0 and math.isfinite(norm) else None
+    qp = answer[2]
+    buffer = problem.separator_buffer
+    ok = normal_kernel(answer[0], answer[1], qp.n_bounds, qp.n_eq, step == "torque_first",
+                       wq, problem.a, problem.torque_basis_t, buffer)
+    problem.separator = buffer if ok else None
 
 
 def force_error2(answer: Answer, wl: list[float], wq: np.ndarray, w: np.ndarray) -> float:
     """||A_u x - u||^2 of a QP (b) answer without the continuity term, from its optimal
     cost: 2 fval + ||u||^2 - eps ||x||^2."""
-    xl, fval = answer[0], answer[3]
+    x, fval = answer[0], answer[3]
     u2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2] if wq is w else float(wq[:3] @ wq[:3])
-    return 2.0 * fval + u2 - EPS_REG * sum(v * v for v in xl)
+    return 2.0 * fval + u2 - EPS_REG * float(x @ x)
+
+
+_NO_LIN = np.zeros(0)
+_NO_LIN.setflags(write=False)
+
+
+class DemandData:
+    """The per-demand data of layer 2's QPs (b) and (c), written by `demand_data` into one
+    buffer (3 n_h variables, n_e torque equalities), and its parts as views: q_b, e_b,
+    q_b_lin = q_b - M f_prev, q_c, q_c_lin = q_c - M f_prev / W."""
+
+    __slots__ = ("buffer", "q_b", "e_b", "q_b_lin", "q_c", "q_c_lin")
+
+    def __init__(self, nx: int, ne: int) -> None:
+        self.buffer = np.zeros(4 * nx + ne)
+        b = self.buffer
+        self.q_b, self.e_b = b[:nx], b[nx:nx + ne]
+        self.q_b_lin, self.q_c, self.q_c_lin = (b[nx + ne:2 * nx + ne],
+                                                b[2 * nx + ne:3 * nx + ne], b[3 * nx + ne:])
+
+
+@njit(cache=True)
+def demand_data(wq, dirs, support, torque_map, weighted_map, lin, tol, out):
+    """The `DemandData` of the demand wq (6,) into ``out``: [q_b; e_b] = torque_map wq,
+    q_c = weighted_map wq, and with the continuity term's linear part ``lin`` (3 n_h,; empty:
+    none) q_b - lin and q_c - lin / W. Returns whether the torque passes the support check
+    (max over the directions of dirs wq - support <= tol; dirs (M, 6), support (M,))."""
+    worst = -math.inf
+    for r in range(dirs.shape[0]):
+        acc = 0.0
+        for c in range(6):
+            acc += dirs[r, c] * wq[c]
+        if acc - support[r] > worst:
+            worst = acc - support[r]
+    rows_b = torque_map.shape[0]
+    nx = weighted_map.shape[0]
+    for r in range(rows_b):
+        acc = 0.0
+        for c in range(6):
+            acc += torque_map[r, c] * wq[c]
+        out[r] = acc
+    for r in range(nx):
+        acc = 0.0
+        for c in range(6):
+            acc += weighted_map[r, c] * wq[c]
+        out[rows_b + nx + r] = acc
+    if lin.shape[0]:
+        for r in range(nx):
+            out[rows_b + r] = out[r] - lin[r]
+            out[rows_b + 2 * nx + r] = out[rows_b + nx + r] - lin[r] / TORQUE_WEIGHT
+    return worst <= tol
+
+
+@njit(cache=True)
+def support_gap(points, count, d, wq):
+    """wq . d - h(d) (`tiltquad.allocation.polytope.support_of_points`: points (n_h count,
+    6), each rotor's ``count`` rows)."""
+    support = 0.0
+    for start in range(0, points.shape[0], count):
+        best = -math.inf
+        for r in range(start, start + count):
+            acc = 0.0
+            for c in range(points.shape[1]):
+                acc += points[r, c] * d[c]
+            if acc > best:
+                best = acc
+        support += best
+    acc = 0.0
+    for c in range(wq.shape[0]):
+        acc += wq[c] * d[c]
+    return acc - support
+
+
+@njit(cache=True)
+def normal_kernel(x, lam, eq_start, n_eq, torque_first, wq, a, basis_t, out):
+    """`remember_normal`'s d, normalised, into ``out`` (6,); False if its norm is zero or not
+    finite. x (3 n_h,), lam the multipliers (equalities from ``eq_start``, ``n_eq`` of them),
+    a = A_h (6, 3 n_h), basis_t = Q_tau^T (n_eq, 3)."""
+    for k in range(6):
+        if torque_first and k >= 3:
+            acc = 0.0
+            for r in range(n_eq):
+                acc += basis_t[r, k - 3] * lam[eq_start + r]
+            out[k] = -acc
+        else:
+            acc = 0.0
+            for j in range(x.shape[0]):
+                acc += a[k, j] * x[j]
+            out[k] = wq[k] - acc
+    if not torque_first:
+        for k in range(3):
+            out[k] *= 1.0 / TORQUE_WEIGHT
+    norm2 = 0.0
+    for k in range(6):
+        norm2 += out[k] * out[k]
+    norm = math.sqrt(norm2)
+    if not (norm > 0.0 and math.isfinite(norm)):
+        return False
+    for k in range(6):
+        out[k] = out[k] / norm
+    return True

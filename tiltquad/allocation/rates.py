@@ -73,6 +73,7 @@ def rate_workspaces(problem: Problem) -> tuple[Qp, Qp, Qp]:
         )
         stride = RATE_ROWS + k
         for qp in problem.rate_qps:
+            qp.label_cache = None  # labels rewritten per call (`write_rate_rows`)
             ncol = 3 * nh
             rows_index, upper_index, ball_index = [], [], []
             for slot in range(nh):
@@ -107,7 +108,7 @@ def rate_step(
     peak: float,
     problem: Problem,
     previous: Allocation,
-    fl: list[float],
+    fl: np.ndarray | list[float],
     step: str,
     cont: Continuity | None,
     soft: bool,
@@ -124,6 +125,8 @@ def rate_step(
         None if ``fl`` is within the rate limits of ``previous`` for every healthy rotor; else
         the answer over the reachable set, its commands clipped to the rate boxes.
     """
+    if type(fl) is np.ndarray:
+        fl = fl.tolist()
     d_angle, d_thrust = s.servo_step, s.thrust_step
     rate_servo = d_angle < math.inf
     rho = s.ball_ratio

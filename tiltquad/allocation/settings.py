@@ -29,6 +29,7 @@ import numbers
 import numpy as np
 
 from ..model import RotorGeometry, wrench_map
+from .answer import FINISH_COLUMNS, SLACK_KINDS
 from .continuity import ACCEPT_ANGLE, SOFT_HOLD, THRUST_FLOOR
 from .polytope import ball_polytope
 from .rates import RATE_SHRINK, rate_labels
@@ -92,7 +93,8 @@ class Settings:
         "lift_floor", "servo_rate", "thrust_rate", "dt", "rate", "servo_step", "thrust_step",
         "step_check", "accept_angle", "accept_thrust", "continuity_scale", "continuity_floor",
         "soft_hold", "rate_labels", "tmax", "servo_lim", "push_lim", "demand_cap", "tmax_sum",
-        "faces_py", "inv_kf", "inv_tmax", "idle_thrust", "zeros",
+        "faces_py", "inv_kf", "inv_tmax", "idle_thrust", "zeros", "finish_rotor",
+        "finish_scalars", "slack_labels", "slack_codes",
     )
 
     def __init__(
@@ -183,8 +185,10 @@ class Settings:
         self.accept_angle = min(ACCEPT_ANGLE if self.continuity > 0.0 else math.inf,
                                 self.servo_step)
         self.accept_thrust = self.thrust_step
-        self.continuity_scale = [float(t) for t in self.thrust_max]
-        self.continuity_floor = [THRUST_FLOOR * float(t) for t in self.thrust_max]
+        self.continuity_scale = np.array(self.thrust_max, dtype=float)
+        self.continuity_floor = THRUST_FLOOR * self.continuity_scale
+        self.continuity_scale.setflags(write=False)
+        self.continuity_floor.setflags(write=False)
         self.soft_hold = [SOFT_HOLD * float(t) for t in self.thrust_max]
         self.rate_labels = rate_labels(self.n_rotors)
 
@@ -201,3 +205,26 @@ class Settings:
         self.idle_thrust = [IDLE * t for t in self.tmax]  # N
         self.zeros = np.zeros(self.n_rotors)  # the angles held without a previous answer
         self.zeros.setflags(write=False)
+
+        # For the compiled `tiltquad.allocation.answer.finish_kernel`: per rotor T_max,
+        # 1 / T_max, the soft hold, the idle thrust, the tilt face count and normals; the
+        # scalars; the labels of the limits found by slack, by code (SLACK_KINDS per rotor).
+        n = self.n_rotors
+        rotor = np.zeros((n, FINISH_COLUMNS))
+        labels: list[str | None] = [None] * (SLACK_KINDS * n)
+        for i in range(n):
+            faces = self.face_normals[i]
+            rotor[i, :5] = (self.tmax[i], self.inv_tmax[i], self.soft_hold[i],
+                            self.idle_thrust[i], len(faces))
+            rotor[i, 5:5 + faces.size] = faces.ravel()
+            labels[SLACK_KINDS * i] = f"thrust_min[{i}]"
+            labels[SLACK_KINDS * i + 1] = f"thrust_max[{i}]"
+            for k, name in enumerate(self.face_names[i]):
+                labels[SLACK_KINDS * i + 2 + k] = f"{name}[{i}]"
+        rotor.setflags(write=False)
+        self.finish_rotor = rotor
+        self.finish_scalars = np.array([self.hold_thrust, self.inv_kf, self.thrust_min,
+                                        self.tolerance])
+        self.finish_scalars.setflags(write=False)
+        self.slack_labels = labels
+        self.slack_codes = np.zeros(SLACK_KINDS * n, dtype=np.int64)  # scratch
