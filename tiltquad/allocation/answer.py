@@ -217,7 +217,6 @@ def finish(
         table = np.array([(r[0], *box) for r, box in zip(problem.fast_rotors, boxes,
                                                            strict=True)]).reshape(-1, 7)
         table.setflags(write=False)
-    w.setflags(write=False)
     if qp_active is None:
         mode, lam, rows, codes = BY_SLACK, _NO_LAM, _NO_ROWS, s.slack_codes
     elif type(qp_active) is tuple:  # a QP answer: its multipliers
@@ -225,10 +224,10 @@ def finish(
         mode, lam, rows, codes = BY_MULTIPLIER, qp_active[1], qp.rows_of, qp.codes
     else:
         mode, lam, rows, codes = GIVEN, _NO_LAM, _NO_ROWS, s.slack_codes
-    out = np.empty(7 * n + 12)
-    margin, feasible, mask, count = finish_kernel(fl, hold_servo, hold_push, w, table,
-                                                  problem.finish_consts, soft_hold, mode, lam,
-                                                  rows, out, codes)
+    out = np.empty(7 * n + 18)
+    margin, feasible, mask, count = finish_kernel(
+        fl, hold_servo, hold_push, w, table, problem.finish_consts,
+        mode + WITH_SOFT_HOLD if soft_hold else mode, lam, rows, out, codes)
     out.setflags(write=False)  # read-only, and so are its views
     if mode == BY_SLACK:
         active = problem.slack_active.get(mask)
@@ -260,9 +259,9 @@ def finish(
                     found.append(label)
         active = (*found, *problem.failed_names)
     return Allocation._make(
-        feasible, margin, out[7 * n + 6:], out[7 * n:7 * n + 6], w, out[:n], out[n:2 * n],
-        out[2 * n:3 * n], out[3 * n:4 * n], out[4 * n:7 * n].reshape(n, 3), active,
-        stage, qp_step, problem.failed,
+        feasible, margin, out[7 * n + 6:7 * n + 12], out[7 * n:7 * n + 6], out[7 * n + 12:],
+        out[:n], out[n:2 * n], out[2 * n:3 * n], out[3 * n:4 * n], out[4 * n:7 * n].reshape(n, 3),
+        active, stage, qp_step, problem.failed,
     )
 
 
@@ -278,8 +277,9 @@ def _labels_of(cache: dict[int, tuple[str, ...]], mask: int, labels: list[str | 
 
 
 #: How `finish_kernel` finds the active limits: from the slacks (`SLACK_KINDS` codes), from a
-#: QP answer's nonzero multipliers (constraint indices), or not at all (given by the caller).
-BY_SLACK, BY_MULTIPLIER, GIVEN = 0, 1, 2
+#: QP answer's nonzero multipliers (constraint indices), or not at all (given by the caller);
+#: added to it, `WITH_SOFT_HOLD`: the soft hold of `finish`.
+BY_SLACK, BY_MULTIPLIER, GIVEN, WITH_SOFT_HOLD = 0, 1, 2, 4
 #: Codes of the limits found by slack: rotor i's limit k is code SLACK_KINDS i + k (k = 0:
 #: thrust_min, 1: thrust_max, 2..5: its tilt faces in order).
 SLACK_KINDS = 6
@@ -321,20 +321,18 @@ def _slack(rc, tmin, i, t, fx, fy, fz):
 
 
 @njit(cache=True)
-def finish_kernel(fl, hold_servo, hold_push, w, table, consts, soft_hold, mode, lam, rows, out,
-                  codes):
+def finish_kernel(fl, hold_servo, hold_push, w, table, consts, flags, lam, rows, out, codes):
     """`finish`'s arithmetic (n rotors, m QP constraints).
 
     Args:
         fl: thrust vectors (3n,), N; hold_servo, hold_push: (n,), rad; w: the demand (6,).
         table: per healthy rotor (3 i, servo lo, hi, push lo, hi, thrust lo, hi), (n_h, 7).
         consts: `finish_consts`.
-        soft_hold: as in `finish`.
-        mode: `BY_SLACK`, `BY_MULTIPLIER` (lam: the multipliers (m,), rows: per constraint
+        flags: `BY_SLACK`, `BY_MULTIPLIER` (lam: the multipliers (m,), rows: per constraint
             its rotor (-1: none), whether it is a tilt face and its label's bit (-1: none),
-            (3, m)) or `GIVEN`.
-        out: (7 n + 12,) <- [thrust (N); speed (rad/s); servo; push (rad); f (3n, N);
-            achieved (6); residual (6)].
+            (3, m)) or `GIVEN`, plus `WITH_SOFT_HOLD` for the soft hold of `finish`.
+        out: (7 n + 18,) <- [thrust (N); speed (rad/s); servo; push (rad); f (3n, N);
+            achieved (6); residual (6); w (6)].
         codes: (>= m, >= 6 n) <- the active limits' codes (`BY_SLACK`) or constraint
             indices (`BY_MULTIPLIER`, tilt faces of idle rotors left out).
 
@@ -342,6 +340,8 @@ def finish_kernel(fl, hold_servo, hold_push, w, table, consts, soft_hold, mode, 
         (margin, feasible, the codes' label bit mask, the number of codes written).
     """
     n = hold_servo.shape[0]
+    mode = flags & 3
+    soft_hold = (flags & WITH_SOFT_HOLD) != 0
     o = n * FINISH_COLUMNS
     rc = consts[:o].reshape(n, FINISH_COLUMNS)
     hold, inv_kf, tmin, tol = consts[o], consts[o + 1], consts[o + 2], consts[o + 3]
@@ -400,6 +400,7 @@ def finish_kernel(fl, hold_servo, hold_push, w, table, consts, soft_hold, mode, 
             acc += a[k, j] * out[4 * n + j]
         out[ach + k] = acc
         out[res + k] = acc - w[k]
+        out[res + 6 + k] = w[k]
         if abs(out[res + k]) > peak:
             peak = abs(out[res + k])
     feasible = peak <= tol

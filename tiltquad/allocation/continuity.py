@@ -45,24 +45,32 @@ SOFT_HOLD = 1e-3  # of T_max: a saturated answer's rotor below it keeps the prev
 
 
 class Continuity:
-    """The continuity term of one set of healthy rotors (3 n_h variables), its buffers
-    rewritten in place by `continuity_kernel`: M (the metric, built at the angles and thrusts
-    ``at``, (n_h, 3)), the QP matrices with it (``h``: [H_a, H_b, H_c, H_a + M, H_b + M,
-    H_c + M / W], of which ``h_a``, ``h_b``, ``h_c`` are the last three), the metric's
-    ``version`` (new with each M) and the linear term ``lin`` = M f_prev."""
+    """The continuity term of one set of healthy rotors (n_h of them, 3 n_h variables): its
+    state in one buffer rewritten in place by `continuity_kernel`, [``at`` (n_h x 3: the
+    angles and floored thrusts M was built at); ``lin`` (M f_prev); M (3 n_h x 3 n_h); ``h``
+    (6 x 3 n_h x 3 n_h: H_a, H_b, H_c, H_a + M, H_b + M, H_c + M / W)], and views of
+    its parts (``h_a``, ``h_b``, ``h_c``: the QP matrices with M); the metric's ``version``
+    (new with each M); its constants [T~ floor (n); T_s (n); mu] and the healthy rotors'
+    columns of A."""
 
-    __slots__ = ("at", "m", "h", "h_a", "h_b", "h_c", "version", "lin", "built")
+    __slots__ = ("state", "at", "m", "h", "h_a", "h_b", "h_c", "version", "lin", "built",
+                 "consts", "cols")
 
-    def __init__(self, problem: Problem) -> None:
-        nx = 3 * problem.nh
-        self.at = np.zeros((problem.nh, 3))
-        self.m = np.zeros((nx, nx))
-        self.h = np.zeros((6, nx, nx))
+    def __init__(self, s: Settings, problem: Problem) -> None:
+        nh, nx = problem.nh, 3 * problem.nh
+        self.state = np.zeros(3 * nh + nx + 7 * nx * nx)
+        o = 3 * nh
+        self.at = self.state[:o].reshape(nh, 3)
+        self.lin = self.state[o:o + nx]
+        self.m = self.state[o + nx:o + nx + nx * nx].reshape(nx, nx)
+        self.h = self.state[o + nx + nx * nx:].reshape(6, nx, nx)
         self.h[0], self.h[1], self.h[2] = problem.h_a, problem.h_b, problem.h_c
         self.h_a, self.h_b, self.h_c = self.h[3], self.h[4], self.h[5]
-        self.lin = np.zeros(nx)
         self.version = 0
         self.built = False  # M is built (and the QP matrices with it)
+        self.consts = np.concatenate([s.continuity_floor, s.continuity_scale, [problem.mu]])
+        self.consts.setflags(write=False)
+        self.cols = problem.cols
 
 
 def continuity_term(s: Settings, previous: Allocation, problem: Problem) -> Continuity:
@@ -72,10 +80,9 @@ def continuity_term(s: Settings, previous: Allocation, problem: Problem) -> Cont
     than `METRIC_THRUST` relative; else a new metric."""
     cont = problem.continuity
     if cont is None:
-        cont = problem.continuity = Continuity(problem)
+        cont = problem.continuity = Continuity(s, problem)
     if continuity_kernel(previous.servo, previous.push, previous.thrust, previous.f,
-                         problem.cols, s.continuity_floor, s.continuity_scale, problem.mu,
-                         cont.built, cont.at, cont.m, cont.h, cont.lin):
+                         cont.consts, cont.cols, cont.state, cont.built):
         cont.built = True
         problem.metric_version += 1
         cont.version = problem.metric_version
@@ -83,23 +90,27 @@ def continuity_term(s: Settings, previous: Allocation, problem: Problem) -> Cont
 
 
 @njit(cache=True)
-def continuity_kernel(servo, push, thrust, f_prev, cols, floor, scale, mu, built, at, m, h,
-                      lin):
+def continuity_kernel(servo, push, thrust, f_prev, consts, cols, state, built):
     """`continuity_term`'s arithmetic: the metric M (and ``at``, and h[3:] from h[:3]) rebuilt
     in place unless ``built`` and no rotor moved past the thresholds since, then
     lin = M f_prev.
 
     Args:
         servo, push, thrust: the previous commands, (n,), rad and N; f_prev: its thrust
-            vectors, (n, 3), N; cols: the healthy rotors' 3 n_h columns of A.
-        floor, scale: per rotor the thrust floor and T_s, N (`Settings.continuity_floor`,
-            ``continuity_scale``); mu: the weight.
-        at (n_h, 3), m (3 n_h, 3 n_h), h (6, 3 n_h, 3 n_h), lin (3 n_h,): `Continuity`'s.
+            vectors, (n, 3), N; consts, cols, state: `Continuity`'s.
 
     Returns:
         True if M was rebuilt.
     """
-    nh = cols.shape[0] // 3
+    n = servo.shape[0]
+    nx = cols.shape[0]
+    nh = nx // 3
+    floor, scale, mu = consts[:n], consts[n:2 * n], consts[2 * n]
+    o = 3 * nh
+    at = state[:o].reshape(nh, 3)
+    lin = state[o:o + nx]
+    m = state[o + nx:o + nx + nx * nx].reshape(nx, nx)
+    h = state[o + nx + nx * nx:].reshape(6, nx, nx)
     stale = not built
     if not stale:
         for k in range(nh):
@@ -111,7 +122,6 @@ def continuity_kernel(servo, push, thrust, f_prev, cols, floor, scale, mu, built
                 stale = True
                 break
     if stale:
-        nx = 3 * nh
         for r in range(nx):
             for c in range(nx):
                 m[r, c] = 0.0
@@ -141,7 +151,7 @@ def continuity_kernel(servo, push, thrust, f_prev, cols, floor, scale, mu, built
                 h[3, r, c] = h[0, r, c] + m[r, c]
                 h[4, r, c] = h[1, r, c] + m[r, c]
                 h[5, r, c] = h[2, r, c] + m[r, c] / TORQUE_WEIGHT
-    for r in range(3 * nh):  # M is block diagonal: row r meets its rotor's block only
+    for r in range(nx):  # M is block diagonal: row r meets its rotor's block only
         k = r // 3
         i, o = cols[3 * k] // 3, 3 * k
         lin[r] = m[r, o] * f_prev[i, 0] + m[r, o + 1] * f_prev[i, 1] + m[r, o + 2] * f_prev[i, 2]

@@ -22,7 +22,16 @@ from .polytope import (
     stacked_points,
     support_in_directions,
 )
-from .qp import DAQP_SETTINGS, EPS_REG, INF, TORQUE_DIRECTIONS, TORQUE_WEIGHT, DemandData, Qp
+from .qp import (
+    DAQP_SETTINGS,
+    EPS_REG,
+    INF,
+    TORQUE_DIRECTIONS,
+    TORQUE_WEIGHT,
+    DemandData,
+    Qp,
+    qp_consts,
+)
 
 if TYPE_CHECKING:
     from .continuity import Continuity
@@ -84,7 +93,6 @@ class Problem:
         self.slack_active: dict[int, tuple[str, ...]] = {}  # label tuples by bit mask
         self.fast_path: FastPath | None = None
         self.continuity: Continuity | None = None  # the last continuity metric
-        self.separator: np.ndarray | None = None  # the last saturated answer's normal
         self.metric_version = 0
         self.rate_qps: tuple[Qp, Qp, Qp] | None = None  # layer 3's, built on first use
         self.lift_qps: tuple[Qp, Qp] | None = None  # the lift floor's, built on first use
@@ -190,9 +198,12 @@ class Problem:
         # Body-frame thrust vectors R_i v of every rotor's QP-set vertices v, for the support
         # function of the attainable force in a direction (`lift.lift_support`).
         self.force_points = np.ascontiguousarray(self.wrench_points[:, :3])
-        # Scratch of the per-call kernels: the demand's QP data, the separator.
+        # The per-call kernel's constants and scratch: the demand's QP data, the separator
+        # (`qp.separated`).
+        self.qp_consts, self.qp_sizes = qp_consts(self)
         self.demand = DemandData(3 * nh, self.torque_basis_t.shape[0])
-        self.separator_buffer = np.zeros(6)
+        # The last saturated answer, its normal not yet made (`qp.remember_normal`).
+        self.pending_normal: tuple | None = None
 
     def full_f(self, x: np.ndarray) -> np.ndarray:
         """The QP variables (healthy rotors, 3 n_h) as 3n thrust-vector components (zeros on

@@ -198,9 +198,8 @@ def layer2_plain(
         answer = solve_exact(s, wq, problem)
     if answer is None:
         step = "weighted"
-        d = problem.demand
-        if demand_data(wq, problem.torque_dirs, problem.torque_support, problem.torque_map,
-                       problem.weighted_map, _NO_LIN, 1e-9 * peak, d.buffer):
+        d = demand(wq, peak, problem, _NO_LIN)
+        if d.reachable:
             answer = problem.qp_torque.solve(d.q_b, d.e_b)
             step = "torque_first"
         if answer is None:
@@ -251,49 +250,29 @@ def layer2(
         prepare: with ``qps``, called on a workspace before each of its solves (layer 3
             writes its rows of this call).
     """
-    if cont is not None:
-        lin, version = cont.lin, cont.version
-        q_a = -lin
-    else:
-        lin, version, q_a = _NO_LIN, None, None
-    if qps is None:
-        if cont is None:
-            qp_a, qp_b, qp_c = problem.qp_exact, problem.qp_torque, problem.qp_weighted
-        else:
-            qp_a, qp_b, qp_c = (problem.qp_exact_prox, problem.qp_torque_prox,
-                                problem.qp_weighted_prox)
-    else:
+    if qps is not None:
         qp_a, qp_b, qp_c = qps
-        version = None
-    if cont is None:  # the rate workspaces always take H (one update with A)
-        h_a, h_b, h_c = ((None, None, None) if qps is None
-                         else (problem.h_a, problem.h_b, problem.h_c))
+        lin, version = (_NO_LIN, None) if cont is None else (cont.lin, None)
+        h_a, h_b, h_c = ((problem.h_a, problem.h_b, problem.h_c) if cont is None
+                         else (cont.h_a, cont.h_b, cont.h_c))
+    elif cont is not None:
+        qp_a, qp_b, qp_c = problem.qp_exact_prox, problem.qp_torque_prox, problem.qp_weighted_prox
+        lin, version, h_a, h_b, h_c = cont.lin, cont.version, cont.h_a, cont.h_b, cont.h_c
     else:
-        h_a, h_b, h_c = cont.h_a, cont.h_b, cont.h_c
-    e_a = wq if problem.fast else problem.range_basis_t @ wq
+        qp_a, qp_b, qp_c = problem.qp_exact, problem.qp_torque, problem.qp_weighted
+        lin, version, h_a, h_b, h_c = _NO_LIN, None, None, None, None
     zero_q = problem.zero_q
-
-    def solve_exact() -> Answer | None:
-        answer = _run(qp_a, q_a, e_a, h_a, version, prepare, zero_q)
-        if answer is None:
-            return None
-        if not problem.fast and (np.abs(problem.a @ answer[0] - wq).max() > s.tolerance):
-            return None
-        return answer
-
+    exact = (s, problem, wq, qp_a, h_a, lin if cont is not None else None, version, prepare)
     exact_first = violation < ORDER_VIOLATION and not separated
     answer, step = None, "exact"
     if separated and not start:
         start = "torque_first"
-    if start in ("", "exact") and exact_first:
-        answer = solve_exact()
+    if exact_first and (start == "" or start == "exact"):
+        answer = _exact(*exact)
     if answer is None:
         step = "weighted"
-        d = problem.demand
-        reachable = demand_data(wq, problem.torque_dirs, problem.torque_support,
-                                problem.torque_map, problem.weighted_map, lin, 1e-9 * peak,
-                                d.buffer)
-        if start != "weighted" and reachable:
+        d = demand(wq, peak, problem, lin)
+        if start != "weighted" and d.reachable:
             if cont is None:
                 answer = _run(qp_b, d.q_b, d.e_b, h_b, version, prepare, zero_q)
             elif exact_first or start == "torque_first":
@@ -305,7 +284,7 @@ def layer2(
                          _run(qp_b, d.q_b, d.e_b, problem.h_b, None, prepare, zero_q))
                 if plain is not None and force_error2(plain, wl, wq, w) <= (
                         NEAR_FEASIBLE * NEAR_FEASIBLE):
-                    answer = solve_exact()
+                    answer = _exact(*exact)
                     if answer is not None:
                         return answer, "exact"
                 answer = (_run(qp_b, d.q_b_lin, d.e_b, h_b, version, prepare, zero_q)
@@ -317,10 +296,24 @@ def layer2(
             step = "weighted"
         elif not exact_first and start != "torque_first" and cont is None:
             if force_error2(answer, wl, wq, w) <= NEAR_FEASIBLE * NEAR_FEASIBLE:
-                exact = solve_exact()
-                if exact is not None:
-                    answer, step = exact, "exact"
+                better = _exact(*exact)
+                if better is not None:
+                    answer, step = better, "exact"
     return answer, step
+
+
+def _exact(s: Settings, problem: Problem, wq: np.ndarray, qp: Qp, h: np.ndarray | None,
+           lin: np.ndarray | None, version: int | None,
+           prepare: Callable[[Qp], None] | None) -> Answer | None:
+    """QP (a) of `layer2` in workspace ``qp`` (q = -lin with the continuity term's linear
+    part ``lin``); None if the demand is infeasible (or, at lost rank, outside the range)."""
+    e = wq if problem.fast else problem.range_basis_t @ wq
+    answer = _run(qp, None if lin is None else -lin, e, h, version, prepare, problem.zero_q)
+    if answer is None:
+        return None
+    if not problem.fast and (np.abs(problem.a @ answer[0] - wq).max() > s.tolerance):
+        return None
+    return answer
 
 
 def _run(qp: Qp, q: np.ndarray | None, e: np.ndarray | None, h: np.ndarray | None,
@@ -344,24 +337,49 @@ def separated(wq: np.ndarray, peak: float, previous: Allocation, problem: Proble
     support h(d) in the direction d normal to that set at the last saturated QP answer
     (from its KKT conditions, `remember_normal`), which along a saturated trajectory
     nearly always separates. Saves (a) and the plain (b) of the continuity path in
-    saturation (speed only: a False never changes an answer, a True is a certificate)."""
-    d = problem.separator
-    if d is None or previous.feasible:
+    saturation (speed only: a False never changes an answer, a True is a certificate).
+
+    The same compiled call makes the demand's QP data (`demand`) with the continuity term
+    of ``problem`` (its `tiltquad.allocation.continuity.continuity_term` of this call)."""
+    if previous.feasible:
         return False
-    return support_gap(problem.wrench_points, problem.wrench_shape[1], d, wq) > 1e-9 * (
-        1.0 + peak)
+    cont = problem.continuity
+    lin = _NO_LIN if cont is None else cont.lin
+    d = problem.demand
+    pending = problem.pending_normal
+    if pending is None:
+        x = lam = _NO_X
+        w_prev = _NO_W
+        flags = HAVE_SEPARATOR if d.have_separator else 0
+    else:
+        x, lam, w_prev, flags = pending
+        problem.pending_normal = None
+    beyond, d.reachable, d.have_separator = demand_kernel(
+        wq, lin, problem.qp_consts, problem.qp_sizes, d.buffer, x, lam, w_prev, 1e-9 * peak,
+        1e-9 * (1.0 + peak), flags)
+    d.source, d.lin = wq, lin
+    return beyond
 
 
 def remember_normal(answer: Answer, step: str, wq: np.ndarray, problem: Problem) -> None:
     """Store d, a normal of the QPs' attainable wrench set at a saturated answer x, for
     `separated`: from the KKT conditions, A^T d is in the normal cone of the limits at
     x, with d = [u - A_u x; -Q_tau lambda_eq] for QP (b) (lambda_eq: the multipliers of
-    Q_tau^T A_tau f = Q_tau^T tau) and d = [(u - A_u x) / W; tau - A_tau x] for (c)."""
-    qp = answer[2]
-    buffer = problem.separator_buffer
-    ok = normal_kernel(answer[0], answer[1], qp.n_bounds, qp.n_eq, step == "torque_first",
-                       wq, problem.a, problem.torque_basis_t, buffer)
-    problem.separator = buffer if ok else None
+    Q_tau^T A_tau f = Q_tau^T tau) and d = [(u - A_u x) / W; tau - A_tau x] for (c).
+    (Made in `separated`'s compiled call, when next needed, from the answer kept here.)"""
+    problem.pending_normal = (answer[0], answer[1], wq,
+                              PENDING_TORQUE if step == "torque_first" else PENDING)
+
+
+def demand(wq: np.ndarray, peak: float, problem: Problem, lin: np.ndarray) -> DemandData:
+    """``problem``'s `DemandData` for the demand ``wq`` (6,) and the continuity term's linear
+    part ``lin`` (empty: none): the one `separated` made, if for these, else made here."""
+    d = problem.demand
+    if d.source is not wq or d.lin is not lin:
+        _, d.reachable, _ = demand_kernel(wq, lin, problem.qp_consts, problem.qp_sizes,
+                                          d.buffer, _NO_X, _NO_X, _NO_W, 1e-9 * peak, 0.0, 0)
+        d.source, d.lin = wq, lin
+    return d
 
 
 def force_error2(answer: Answer, wl: list[float], wq: np.ndarray, w: np.ndarray) -> float:
@@ -372,40 +390,103 @@ def force_error2(answer: Answer, wl: list[float], wq: np.ndarray, w: np.ndarray)
     return 2.0 * fval + u2 - EPS_REG * float(x @ x)
 
 
-_NO_LIN = np.zeros(0)
-_NO_LIN.setflags(write=False)
+_NO_LIN = np.zeros(0)  # no continuity term
+_NO_X = np.zeros(0)  # no pending answer (the types of DAQP's x and multipliers)
+_NO_W = np.zeros(6)
+#: `demand_kernel`'s flags: ``buffer`` holds a separator; an answer's normal is pending (to
+#: make first), of QP (b) (else (c)).
+HAVE_SEPARATOR, PENDING, PENDING_TORQUE = 1, 2, 6
 
 
 class DemandData:
-    """The per-demand data of layer 2's QPs (b) and (c), written by `demand_data` into one
-    buffer (3 n_h variables, n_e torque equalities), and its parts as views: q_b, e_b,
-    q_b_lin = q_b - M f_prev, q_c, q_c_lin = q_c - M f_prev / W."""
+    """The per-demand data of layer 2's QPs (b) and (c) and the separator of `separated`,
+    written by `demand_kernel` into one buffer (3 n_h variables, n_e torque equalities):
+    [separator d (6); q_b; e_b; q_b_lin = q_b - M f_prev; q_c; q_c_lin = q_c - M f_prev / W],
+    the QP data also as views; ``reachable``: the torque passes the support check;
+    ``have_separator``: d is the last saturated answer's normal; ``source``, ``lin``: the
+    demand and linear term the QP data are for."""
 
-    __slots__ = ("buffer", "q_b", "e_b", "q_b_lin", "q_c", "q_c_lin")
+    __slots__ = ("buffer", "q_b", "e_b", "q_b_lin", "q_c", "q_c_lin", "reachable",
+                 "have_separator", "source", "lin")
 
     def __init__(self, nx: int, ne: int) -> None:
-        self.buffer = np.zeros(4 * nx + ne)
-        b = self.buffer
+        self.buffer = np.zeros(6 + 4 * nx + ne)
+        b = self.buffer[6:]
         self.q_b, self.e_b = b[:nx], b[nx:nx + ne]
         self.q_b_lin, self.q_c, self.q_c_lin = (b[nx + ne:2 * nx + ne],
                                                 b[2 * nx + ne:3 * nx + ne], b[3 * nx + ne:])
+        self.reachable = False
+        self.have_separator = False
+        self.source: np.ndarray | None = None
+        self.lin: np.ndarray | None = None
+
+
+def qp_consts(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """`demand_kernel`'s constants of ``problem`` in one read-only array, [A_h (6 x 3 n_h);
+    Q_tau^T (n_e x 3); the stacked wrench points (P x 6, ``count`` per rotor); the torque
+    support check's directions (D x 6) and support (D); the (b) and (c) maps
+    ((3 n_h + n_e) x 6, 3 n_h x 6)], each flattened by rows, and their sizes
+    [3 n_h, n_e, P, count, D]."""
+    parts = (problem.a, problem.torque_basis_t, problem.wrench_points, problem.torque_dirs,
+             problem.torque_support, problem.torque_map, problem.weighted_map)
+    consts = np.concatenate([np.ascontiguousarray(p, dtype=float).ravel() for p in parts])
+    sizes = np.array([problem.a.shape[1], problem.torque_basis_t.shape[0],
+                      problem.wrench_points.shape[0], problem.wrench_shape[1],
+                      problem.torque_dirs.shape[0]], dtype=np.int64)
+    consts.setflags(write=False)
+    sizes.setflags(write=False)
+    return consts, sizes
 
 
 @njit(cache=True)
-def demand_data(wq, dirs, support, torque_map, weighted_map, lin, tol, out):
-    """The `DemandData` of the demand wq (6,) into ``out``: [q_b; e_b] = torque_map wq,
-    q_c = weighted_map wq, and with the continuity term's linear part ``lin`` (3 n_h,; empty:
-    none) q_b - lin and q_c - lin / W. Returns whether the torque passes the support check
-    (max over the directions of dirs wq - support <= tol; dirs (M, 6), support (M,))."""
+def demand_kernel(wq, lin, consts, sizes, buffer, x, lam, w_prev, tol_reach, tol_sep, flags):
+    """The compiled part of `separated` and `demand` (constants: `qp_consts`; ``buffer``:
+    `DemandData`'s).
+
+    With `PENDING` in ``flags``, first the separator d of the answer x (3 n_h,),
+    multipliers lam, of QP (b) if `PENDING_TORQUE` else (c), for the demand w_prev (6,)
+    (`remember_normal`): none if its norm is zero or not finite. Then the QP data of wq (6,):
+    [q_b; e_b] = torque_map wq, q_c = weighted_map wq, and with ``lin`` (3 n_h,; empty:
+    none) q_b - lin and q_c - lin / W.
+
+    Returns:
+        (wq . d - h(d) > tol_sep > 0 with a separator (False without), whether the torque
+        passes the support check (max over the directions of dirs wq - support <=
+        tol_reach), whether the buffer holds a separator).
+    """
+    nx, ne, npts, count, ndirs = sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
+    o = 0
+    a = consts[o:o + 6 * nx].reshape(6, nx)
+    o += 6 * nx
+    basis_t = consts[o:o + 3 * ne].reshape(ne, 3)
+    o += 3 * ne
+    points = consts[o:o + 6 * npts].reshape(npts, 6)
+    o += 6 * npts
+    dirs = consts[o:o + 6 * ndirs].reshape(ndirs, 6)
+    o += 6 * ndirs
+    support = consts[o:o + ndirs]
+    o += ndirs
+    torque_map = consts[o:o + 6 * (nx + ne)].reshape(nx + ne, 6)
+    o += 6 * (nx + ne)
+    weighted_map = consts[o:o + 6 * nx].reshape(nx, 6)
+    sep = buffer[:6]
+    out = buffer[6:]
+    have_sep = (flags & HAVE_SEPARATOR) != 0
+    if flags & PENDING:
+        torque_first = (flags & PENDING_TORQUE) == PENDING_TORQUE
+        have_sep = _normal(x, lam, nx, ne if torque_first else 0, torque_first, w_prev, a,
+                           basis_t, sep)
+    beyond = False
+    if have_sep and tol_sep > 0.0:
+        beyond = _support_gap(points, count, sep, wq) > tol_sep
     worst = -math.inf
-    for r in range(dirs.shape[0]):
+    for r in range(ndirs):
         acc = 0.0
         for c in range(6):
             acc += dirs[r, c] * wq[c]
         if acc - support[r] > worst:
             worst = acc - support[r]
-    rows_b = torque_map.shape[0]
-    nx = weighted_map.shape[0]
+    rows_b = nx + ne
     for r in range(rows_b):
         acc = 0.0
         for c in range(6):
@@ -420,11 +501,11 @@ def demand_data(wq, dirs, support, torque_map, weighted_map, lin, tol, out):
         for r in range(nx):
             out[rows_b + r] = out[r] - lin[r]
             out[rows_b + 2 * nx + r] = out[rows_b + nx + r] - lin[r] / TORQUE_WEIGHT
-    return worst <= tol
+    return beyond, worst <= tol_reach, have_sep
 
 
 @njit(cache=True)
-def support_gap(points, count, d, wq):
+def _support_gap(points, count, d, wq):
     """wq . d - h(d) (`tiltquad.allocation.polytope.support_of_points`: points (n_h count,
     6), each rotor's ``count`` rows)."""
     support = 0.0
@@ -444,10 +525,9 @@ def support_gap(points, count, d, wq):
 
 
 @njit(cache=True)
-def normal_kernel(x, lam, eq_start, n_eq, torque_first, wq, a, basis_t, out):
+def _normal(x, lam, eq_start, n_eq, torque_first, wq, a, basis_t, out):
     """`remember_normal`'s d, normalised, into ``out`` (6,); False if its norm is zero or not
-    finite. x (3 n_h,), lam the multipliers (equalities from ``eq_start``, ``n_eq`` of them),
-    a = A_h (6, 3 n_h), basis_t = Q_tau^T (n_eq, 3)."""
+    finite. a = A_h (6, 3 n_h), basis_t = Q_tau^T (n_eq, 3)."""
     for k in range(6):
         if torque_first and k >= 3:
             acc = 0.0
