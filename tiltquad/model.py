@@ -2,7 +2,7 @@
 
 Every physical constant lives once, in ``models/tiltquad.xml``; this module reads them from the
 compiled ``mujoco.MjModel``. It implements the vehicle of the paper's Sect. 2 / Fig. 1
-(docs/equations.md, section 7; the chosen numbers in docs/model.md) and the constant wrench map
+(docs/paper.md, section 7; the chosen numbers in docs/model.md) and the constant wrench map
 of docs/allocation.md:
 
     w = [u; tau_b] = A f,   A = [A_1 ... A_n] (6 x 3n),
@@ -49,6 +49,26 @@ VARIANTS = ("realistic", "ideal")
 written (servos with speed and torque limits, spinning propellers, the lag on the rotor speed);
 ``"ideal"``, the paper's rigid body (massless tilt groups, no spin inertia, linear servos without
 limits, the lag on the thrust)."""
+
+INTEGRATORS = ("rk4", "implicitfast", "implicit", "euler")
+"""MuJoCo integrators a plant can step the model with (`set_integrator`): ``"rk4"``, the
+model's own (4th-order Runge-Kutta at 1 ms, what the accuracy checks of docs/model.md rest
+on), and MuJoCo's cheaper first-order ones (docs/model.md, "Integrator", gives what each costs
+in accuracy)."""
+
+
+def set_integrator(model: mujoco.MjModel, name: str) -> None:
+    """Make ``model`` step with the MuJoCo integrator ``name`` (one of `INTEGRATORS`), in place.
+    Raises ValueError naming an unknown integrator."""
+    if name not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {name!r}; choose one of {', '.join(INTEGRATORS)}")
+    model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{name.upper()}")
+
+
+def integrator_name(model: mujoco.MjModel) -> str:
+    """The name (one of `INTEGRATORS`) of the integrator ``model`` steps with."""
+    return mujoco.mjtIntegrator(int(model.opt.integrator)).name.removeprefix("mjINT_").lower()
+
 
 # Mass and principal inertia left on each tilt body of the ideal variant: small enough to be
 # negligible, large enough to keep MuJoCo's inertia checks and the mass matrix well defined.
@@ -279,8 +299,8 @@ def physics_model(model: mujoco.MjModel) -> mujoco.MjModel | None:
     kept keep their order (contacts come out in the same order). Mass and inertia are
     explicit (every geom has mass 0), the statistics (``stat``) and ``dof_length`` (sleeping
     only; computed from geom sizes) are copied from ``model``; every other array of the twin
-    is checked equal to the model's, the kept geoms' rows included. The twin then steps
-    bit-identically (tests/test_mujoco_plant.py).
+    is checked equal to the model's, the kept geoms' rows included. The twin then steps as
+    the model does (the same arithmetic; tests/test_mujoco_plant.py).
 
     Args:
         model: a compiled tiltquad model.
