@@ -1190,8 +1190,10 @@ WEIGHT = 2.878 * 9.81  # N, the model's m g (checked in test_lift_floor_fixture_
 
 @pytest.fixture()
 def floored(model: mujoco.MjModel) -> Allocator:
-    """A fresh allocator with a lift floor of 1.15 m g (no solver history)."""
-    return Allocator(model, lift_floor=1.15 * WEIGHT)
+    """A fresh allocator with a lift floor of 1.15 m g (no solver history), in the intact
+    vehicle's order also with failed rotors (lift floor, torque, force: no failure
+    priorities, which `test_failure_priorities_against_the_conic_oracle` covers)."""
+    return Allocator(model, lift_floor=1.15 * WEIGHT, failure_priority=False)
 
 
 # N: the lift floor binds (or is slack) by a clear margin beyond 1e-3 T_max (T_max = 20 N).

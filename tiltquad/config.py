@@ -49,7 +49,8 @@ FORMAT = 1
 #: Fault kinds of `RunConfig.faults` ("KIND SPEC"): each KIND is the `tiltquad fly` option
 #: ``--KIND SPEC`` and names the `tiltquad.faults` function that reads SPEC. A new kind of
 #: fault is one entry here (and its option in `tiltquad.cli`).
-FAULT_KINDS = {"fail-rotor": "parse_rotor_failure", "stuck-servo": "parse_stuck_joint"}
+FAULT_KINDS = {"fail-rotor": "parse_rotor_failure", "degrade-rotor": "parse_rotor_degradation",
+               "stuck-servo": "parse_stuck_joint"}
 
 
 class ConfigError(ValueError):
@@ -227,11 +228,19 @@ class RunConfig:
             xi_dot m/s]) of the noise on the state the controller sees.
         gusts: gusts in the syntax of ``tiltquad fly --gust``, ``"FX,FY,FZ@T0-T1"`` (N, s).
         faults: ``"KIND SPEC"``, KIND a `FAULT_KINDS` key and SPEC the syntax of ``tiltquad
-            fly --KIND``: ``"fail-rotor 2@10"``, ``"stuck-servo push3@5"``.
+            fly --KIND``: ``"fail-rotor 2@10"`` (known at once), ``"fail-rotor 2@10:silent"``
+            (only the detector can find it), ``"degrade-rotor 3@10:0.5"`` (half its thrust
+            left, unannounced), ``"stuck-servo push3@5"``.
         gains: overrides of Tables 1-2 as (``"GROUP.NAME"``, value) pairs, sorted (JSON: a
             table); K gains 3 numbers, ``nodes`` an integer (``tiltquad fly --gain``).
         lift_floor: the allocator's lift floor, multiples of m g (MuJoCo plant; 0: off; None:
             1.1 with a rotor failure, else off).
+        governor: the reference governor (`tiltquad.resilience.governor`; MuJoCo plant): True
+            on, False off, None (default) on with a rotor fault (``fail-rotor`` or
+            ``degrade-rotor``), else off.
+        detector: the fault detector (`tiltquad.resilience.detector`; MuJoCo plant): True on,
+            False off, None (default) on with an unannounced rotor fault (``fail-rotor
+            I@T:silent`` or ``degrade-rotor``), else off.
         log_window: keep only the last ``log_window`` s of the log (None: all).
         windows: extra tracking windows [a, b] s of the metrics (`run_metrics`).
     """
@@ -255,6 +264,8 @@ class RunConfig:
     faults: tuple[str, ...] = ()
     gains: tuple[tuple[str, Any], ...] = ()
     lift_floor: float | None = None
+    governor: bool | None = None
+    detector: bool | None = None
     log_window: float | None = None
     windows: tuple[tuple[float, float], ...] = ()
 
@@ -315,6 +326,12 @@ class RunConfig:
         if self.lift_floor is not None and self.plant == "paper":
             raise ConfigError("lift_floor", "needs the MuJoCo plant (the paper plant has no "
                               "allocator)")
+        for name in ("governor", "detector"):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, bool):
+                raise ConfigError(name, f"must be true, false or null (the default), got {v!r}")
+            if v and self.plant == "paper":
+                raise ConfigError(name, "needs the MuJoCo plant (it acts on the allocator)")
         put("log_window", _optional_float("log_window", self.log_window, positive=True,
                                           what="a number of seconds"))
         put("windows", _windows(self.windows))
@@ -519,6 +536,24 @@ class Flight(NamedTuple):
     reference: Any
     faults: Any
     config: RunConfig
+    governor: Any = None  # `tiltquad.resilience.GovernorSettings` or None
+    detector: Any = None  # `tiltquad.resilience.DetectorSettings` or None
+
+
+def rotor_fault_defaults(config: RunConfig, schedule: Any) -> tuple[bool, bool]:
+    """(governor, detector) of ``config``: its fields, or where None the defaults
+    (`RunConfig`: the governor on with a rotor fault on the MuJoCo plant, the detector with an
+    unannounced one)."""
+    mujoco = config.plant == "mujoco"
+    failures = schedule.of_type(_faults.RotorFailure)
+    degradations = schedule.of_type(_faults.RotorDegradation)
+    governor = config.governor
+    if governor is None:
+        governor = mujoco and bool(failures or degradations)
+    detector = config.detector
+    if detector is None:
+        detector = mujoco and (any(f.silent for f in failures) or bool(degradations))
+    return governor, detector
 
 
 def _fault_label(label: Label, config: RunConfig, index: int) -> str:
@@ -547,8 +582,9 @@ def build(config: RunConfig, label: Label = _key) -> Flight:
 
     schedule = config.fault_schedule()
     floor = config.lift_floor
-    if floor is None and config.plant == "mujoco" and schedule.of_type(_faults.RotorFailure):
-        floor = FAULT_LIFT_FLOOR  # the default with a rotor failure; none otherwise
+    if floor is None and config.plant == "mujoco" and schedule.of_type(
+            (_faults.RotorFailure, _faults.RotorDegradation)):
+        floor = FAULT_LIFT_FLOOR  # the default with a rotor fault; none otherwise
     plant, allocator = make_plant(config, floor, label)
     try:
         reference = reference_from_name(config.reference)
@@ -567,7 +603,12 @@ def build(config: RunConfig, label: Label = _key) -> Flight:
             _faults.FaultSchedule.of(fault).check(plant, allocator, config.duration)
         except ValueError as exc:
             raise ValueError(f"{_fault_label(label, config, i)}: {exc}") from None
-    return Flight(plant, allocator, controller, reference, schedule, config)
+    from .resilience import DetectorSettings, GovernorSettings
+
+    governor, detector = rotor_fault_defaults(config, schedule)
+    return Flight(plant, allocator, controller, reference, schedule, config,
+                  GovernorSettings() if governor else None,
+                  DetectorSettings() if detector else None)
 
 
 def run_metrics(log: Any, config: RunConfig) -> dict[str, Any]:
@@ -591,7 +632,8 @@ def fly(flight: Flight, *, progress: Callable[[int], None] | None = None, hook: 
     return simulate(flight.plant, flight.controller, config.duration,
                     reference=flight.reference, allocator=flight.allocator, seed=config.seed,
                     plant_name=config.plant, progress=progress, faults=flight.faults,
-                    log_window=config.log_window, hook=hook, hook_every=hook_every)
+                    log_window=config.log_window, hook=hook, hook_every=hook_every,
+                    governor=flight.governor, detector=flight.detector)
 
 
 def run(config: RunConfig, *, progress: Callable[[int], None] | None = None,

@@ -15,6 +15,24 @@ The metrics object (a plain dict, JSON-ready: NaN becomes None) is the contract 
                                                  fraction of control steps whose demand was
                                                  out of reach, and the least margin)
 
+With a rotor fault (`tiltquad.faults.RotorFailure`, `tiltquad.faults.RotorDegradation`) on
+the flight, at t_f the first one's start:
+
+    rms_eta_post_fault, rms_xi_post_fault       (3 values, rad and m: RMS of eta - eta_d and
+                                                 xi - xi_d per axis over [t_f + 2 s, end], the
+                                                 reference as governed: the log's eta_d, xi_d)
+    max_tilt_post_fault                         (rad: the largest |roll| or |pitch| after t_f)
+    max_sink_rate_post_fault                    (m/s: the largest downward speed after t_f)
+    detection_delay_s                           (s: from the first unannounced rotor fault to
+                                                 the detector naming that rotor; None if there
+                                                 is none or it was not found)
+    detected_rotors                             (the rotors the detector named, 1-based)
+    governor_active_fraction                    (of the log's rows with the attitude reference
+                                                 governed, roll/pitch or yaw blend > 0; 0
+                                                 without a governor)
+    min_altitude_above_floor                    (m: the lowest height of the centre of mass
+                                                 above the floor plane; None without a floor)
+
 A window [a, b] s is evaluated on the samples with a <= t <= b (so 5_20 of a 20 s run
 includes the last sample), and only when the log holds rows from a to b: any other window is
 None (JSON null), whether the flight ended before b (a 10 s flight has no 5_20, not the RMS of
@@ -115,6 +133,7 @@ def flight_metrics(log: FlightLog) -> dict[str, Any]:
         lam, rank = getattr(log, f"{p}_lambda_min"), getattr(log, f"{p}_rank")
         m[f"{p}_lambda_min_end"] = float(lam[-1]) if lam.size else None
         m[f"{p}_excited_rank_end"] = int(rank[-1]) if rank.size and rank[-1] >= 0 else None
+    m.update(fault_metrics(log))
     if log.alloc_margin is not None:
         stats = log.stats
         if "saturated_steps" in stats:  # every step flown (a log_window keeps fewer rows)
@@ -125,6 +144,49 @@ def flight_metrics(log: FlightLog) -> dict[str, Any]:
             m["saturated_fraction"] = float(np.mean(~log.alloc_feasible.astype(bool)))
             m["allocation_margin_min"] = float(np.nanmin(log.alloc_margin))
     return {k: _clean(v) for k, v in m.items()}
+
+
+#: Seconds after the fault where the post-fault RMS window starts.
+POST_FAULT_DELAY = 2.0
+
+
+def fault_metrics(log: FlightLog) -> dict[str, Any]:
+    """The rotor-fault keys of the metrics (module docstring); {} for a flight without a rotor
+    fault (``log.extra["faults"]``, `tiltquad.sim.simulate`)."""
+    faults = log.extra.get("faults") or []
+    if not faults:
+        return {}
+    t = log.t
+    end = log.duration_s
+    t_f = min(f["t"] for f in faults)
+    a = t_f + POST_FAULT_DELAY
+    held = end >= a - 1e-9 and covers(t, a, end)
+    mask = _window(t, a, end)
+    after = t >= t_f - 1e-9
+    m: dict[str, Any] = {
+        "rms_eta_post_fault": rms(log.eta - log.eta_d, mask) if held else None,
+        "rms_xi_post_fault": rms(log.xi - log.xi_d, mask) if held else None,
+        "max_tilt_post_fault": (float(np.nanmax(np.abs(log.eta[after, :2])))
+                                if after.any() else None),
+        "max_sink_rate_post_fault": (float(max(0.0, np.nanmax(-log.xi_dot[after, 2])))
+                                     if after.any() else None),
+    }
+    detections = log.extra.get("detections") or []
+    silent = [f for f in faults if f["kind"] != "failure"]
+    delay = None
+    if silent:
+        first = min(silent, key=lambda f: f["t"])
+        found = [tt for tt, rotor in detections if rotor == first["rotor"] and tt >= first["t"]]
+        delay = min(found) - first["t"] if found else None
+    m["detection_delay_s"] = delay
+    m["detected_rotors"] = [int(rotor) for _, rotor in detections]
+    gov = log.extra.get("governor")
+    m["governor_active_fraction"] = (float(np.mean((gov[:, 0] > 0) | (gov[:, 1] > 0)))
+                                     if gov is not None and len(gov) else 0.0)
+    floor = log.extra.get("floor_z")
+    m["min_altitude_above_floor"] = (None if floor is None
+                                     else float(np.nanmin(log.xi[:, 2])) - floor)
+    return m
 
 
 def window_metrics(log: FlightLog, windows: tuple[tuple[float, float], ...]) -> dict[str, Any]:

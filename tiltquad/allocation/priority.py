@@ -61,9 +61,11 @@ if TYPE_CHECKING:
 #: are met).
 LEVELS = ("lift", "roll_pitch", "force", "yaw")
 YAW_WEIGHT = 10.0  # Y: the yaw error's weight next to the force error's, (N / N m)^2
-import os
-CONT_WEIGHT_C = float(os.environ.get("TQ_CONT_C", "1e-6"))
-ROLL_PITCH_WEIGHT = float(os.environ.get("TQ_WRP", "1e6"))  # W: the roll/pitch torque error's weight over the rest, (N / N m)^2
+
+#: The continuity term's weight in QP (c'), next to the roll/pitch torque error's.
+CONT_WEIGHT_C = 1e-6
+#: W: the roll/pitch torque error's weight over the rest, (N / N m)^2.
+ROLL_PITCH_WEIGHT = 1e6
 
 
 class PriorityQps:
@@ -135,7 +137,7 @@ def prioritised(
         k = CONT_WEIGHT_C
         h_b, h_c = h_b + cont.m, h_c + k * cont.m
         q_b, q_c = q_b - cont.lin, q_c - k * cont.lin
-    answer = None if os.environ.get("TQ_NO_B") else qps.first.solve_all(q_b, qps.e_first @ wq, h_b)
+    answer = qps.first.solve_all(q_b, qps.e_first @ wq, h_b)
     if answer is None:
         answer = qps.weighted.solve_all(q_c, None, h_c)
     return answer, target

@@ -28,7 +28,8 @@ KEYS = (
     "name", "plant", "variant", "integrator", "model", "controllers", "reference", "duration",
     "dt",
     "uncertainty_scale", "inertia_scale", "rot_damping_scale", "trans_damping_scale",
-    "xi0", "eta0", "sensor_noise", "gusts", "faults", "gains", "lift_floor", "log_window",
+    "xi0", "eta0", "sensor_noise", "gusts", "faults", "gains", "lift_floor", "governor",
+    "detector", "log_window",
     "windows", "samples", "sample_seed", "seeds",
 )
 #: Keys that take a range ``{min, max}`` (with ``samples``).

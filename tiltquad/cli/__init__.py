@@ -8,15 +8,16 @@ range, and exit code 2, before any work starts; outputs are written atomically.
                       [--resume] [--keep-rrd]
     tiltquad campaign --summary DIR
     tiltquad compare [--plant mujoco|paper] [FLIGHT OPTIONS] [--out DIR]
-    tiltquad allocate --force FX FY FZ --torque TX TY TZ [--json]
+    tiltquad allocate --force FX FY FZ --torque TX TY TZ [--failed I,J] [--json]
     tiltquad allocate --check-trajectory paper
+    tiltquad faults [--controller aftnc|anc ...] [--reference R] [--out DIR] [--jobs N]
     tiltquad inspect F.rrd
     tiltquad demo [--out DIR]
 
 FLIGHT OPTIONS: [--duration S] [--dt S] [--seed N] [--model F.xml] [--gain KEY=VALUE ...]
 [--xi0 X,Y,Z] [--eta0 PHI,THETA,PSI] [--uncertainty-scale K[,KG,KD]]
-[--fail-rotor I@T ...] [--lift-floor K] [--stuck-servo NAME@T ...]
-[--sensor-noise SA,SP[,SAD,SPD]] [--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
+[--fail-rotor I@T[:silent] ...] [--degrade-rotor I@T:K ...] [--lift-floor K]
+[--governor on|off] [--detector on|off] [--stuck-servo NAME@T ...] [--sensor-noise SA,SP[,SAD,SPD]] [--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
 (the fields of a run's config, `tiltquad.config.RunConfig`; ``--config RUN.json`` replays a
 run and takes none of them: exit 2)
 
@@ -43,7 +44,13 @@ from pathlib import Path
 from typing import Any
 
 from ..control import CONTROLLERS
-from ..faults import parse_gust, parse_rotor_failure, parse_sensor_noise, parse_stuck_joint
+from ..faults import (
+    parse_gust,
+    parse_rotor_degradation,
+    parse_rotor_failure,
+    parse_sensor_noise,
+    parse_stuck_joint,
+)
 from .common import (
     EXIT_BROKEN_PIPE,
     EXIT_COMPLETED,
@@ -192,12 +199,25 @@ def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool,
         metavar="K[,KG,KD]",
         help="factors on the time-varying inertia, rotational and translational damping of "
              "Tables 1-2 (one number: all three; 1: the paper's, the default; 0: none)")
-    add("--fail-rotor", type=_kept_text(parse_rotor_failure), action="append", metavar="I@T",
-        default=[], help="rotor I (1..4) produces no thrust from T s on; repeatable")
+    add("--fail-rotor", type=_kept_text(parse_rotor_failure), action="append",
+        metavar="I@T[:silent]", default=[],
+        help="rotor I (1..4) produces no thrust from T s on, the allocator told at once; "
+             "I@T:silent: nobody is told (only the detector can find it); repeatable")
+    add("--degrade-rotor", type=_kept_text(parse_rotor_degradation), action="append",
+        metavar="I@T:K", default=[],
+        help="rotor I (1..4) keeps only the fraction K (0 <= K < 1) of its thrust from T s on, "
+             "unannounced; repeatable")
     add("--lift-floor", type=lift_floor, metavar="K",
         help="MuJoCo plant: when a demand is out of reach, the allocator keeps at least K m g "
              "of lift along the world's up axis before the torque (0: off; default "
-             f"{FAULT_LIFT_FLOOR:g} with --fail-rotor, else off)")
+             f"{FAULT_LIFT_FLOOR:g} with a rotor fault, else off)")
+    add("--governor", choices=("on", "off"), default=None,
+        help="MuJoCo plant: the reference governor, which levels the attitude reference when "
+             "the demand is out of reach (default: on with a rotor fault, else off)")
+    add("--detector", choices=("on", "off"), default=None,
+        help="MuJoCo plant: the fault detector, which finds a rotor that lost its thrust and "
+             "tells the allocator (default: on with --fail-rotor I@T:silent or "
+             "--degrade-rotor, else off)")
     add("--stuck-servo", type=_kept_text(parse_stuck_joint), action="append",
         metavar="NAME@T", default=[],
         help="hinge NAME (servo1..4, push1..4) holds its angle from T s on; repeatable")
@@ -286,6 +306,25 @@ def build_parser() -> argparse.ArgumentParser:
                        help="check the wrench the paper's 6-DOF reference needs, instant by "
                             "instant")
 
+    flt = sub.add_parser("faults", help="the fault table: each rotor failing (known, silent), "
+                                        "two rotors, one at 50 %%, as a campaign")
+    flt.add_argument("--controller", choices=CONTROLLERS, action="append",
+                     help="a controller to fly (repeatable; default: aftnc and anc)")
+    flt.add_argument("--reference", type=reference_name, default="paper",
+                     metavar="|".join(REFERENCE_NAMES) + "|FILE.csv",
+                     help="what to fly (default: the paper's scenario)")
+    flt.add_argument("--duration", type=duration, default=20.0, metavar="S",
+                     help="simulated time, s (default 20)")
+    flt.add_argument("--at", type=seconds("--at"), default=10.0, metavar="T",
+                     help="when the faults start, s (default 10)")
+    flt.add_argument("--out", type=Path, default=Path("out/faults"), metavar="DIR",
+                     help="folder of the results (created): faults.txt, faults.json, "
+                          "faults.png and the campaign's files (default out/faults)")
+    flt.add_argument("--jobs", type=_jobs, metavar="N",
+                     help="worker processes (default: this machine's cores)")
+    flt.add_argument("--resume", action="store_true",
+                     help="fly only the runs without a result in DIR")
+
     insp = sub.add_parser("inspect", help="headless summary of a logged flight (.rrd)")
     insp.add_argument("rrd", type=Path)
 
@@ -358,8 +397,8 @@ def _on_sigterm(signum: int, frame: Any) -> None:
 
 #: Options whose values may start with '-' (a negative force or a negative, invalid sigma):
 #: argparse would read "--gust -3,0,0@1-2" as two options, so such values are joined first.
-_SIGNED_VALUES = ("--gust", "--sensor-noise", "--gain", "--fail-rotor", "--stuck-servo",
-                  "--xi0", "--eta0", "--uncertainty-scale")
+_SIGNED_VALUES = ("--gust", "--sensor-noise", "--gain", "--fail-rotor", "--degrade-rotor",
+                  "--stuck-servo", "--xi0", "--eta0", "--uncertainty-scale")
 
 
 def _join_signed_values(argv: list[str]) -> list[str]:

@@ -102,11 +102,18 @@ class FlightSetup:
     reference: Any = None
     reference_name: str = "paper"
     config: Any = None  # the tiltquad.config.RunConfig it was built from
+    governor: Any = None  # tiltquad.resilience.GovernorSettings or None
+    detector: Any = None  # tiltquad.resilience.DetectorSettings or None
 
 
 def _path(value: Any) -> str | None:
     """A path option as an absolute path (a run replays from any folder)."""
     return None if value is None else os.path.abspath(value)
+
+
+def _switch(value: str | None) -> bool | None:
+    """``on`` / ``off`` / not given -> True / False / None."""
+    return None if value is None else value == "on"
 
 
 def config_from_args(args: argparse.Namespace, controller: str):
@@ -133,6 +140,8 @@ def config_from_args(args: argparse.Namespace, controller: str):
             gusts=tuple(args.gust), faults=tuple(faults),
             gains={f"{g}.{n}": v for g, n, v in args.gain or ()},
             lift_floor=getattr(args, "lift_floor", None),
+            governor=_switch(getattr(args, "governor", None)),
+            detector=_switch(getattr(args, "detector", None)),
             log_window=getattr(args, "log_window", None))
     except ValueError as exc:
         raise _usage(exc) from None
@@ -150,7 +159,8 @@ def setup_from_config(config: Any, label: Any = option) -> FlightSetup:
         raise _usage(exc) from None
     return FlightSetup(config.plant, config.controller, flight.plant, flight.allocator,
                        flight.controller, flight.faults, config.seed, config.duration,
-                       config.log_window, flight.reference, config.reference, config)
+                       config.log_window, flight.reference, config.reference, config,
+                       flight.governor, flight.detector)
 
 
 def setup_flight(args: argparse.Namespace, controller: str) -> FlightSetup:
@@ -230,7 +240,8 @@ def fly(setup: FlightSetup, hook: Any = None, hook_every: int = 1) -> FlightLog:
                         else make_reference("paper"),
                         allocator=setup.allocator, seed=setup.seed,
                         plant_name=setup.plant_name, progress=progress, faults=setup.faults,
-                        log_window=setup.log_window, hook=hook, hook_every=hook_every)
+                        log_window=setup.log_window, hook=hook, hook_every=hook_every,
+                        governor=setup.governor, detector=setup.detector)
     finally:
         if bar is not None:
             bar.close()

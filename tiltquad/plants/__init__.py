@@ -78,6 +78,20 @@ class ActuatedPlant(Plant, Protocol):
         """Whether a vehicle geom touches the floor."""
         ...
 
+    def refresh(self) -> None:
+        """Re-check, just before a flight, what may have changed since the plant was built
+        (`tiltquad.sim.simulate` calls it after ``reset``)."""
+        ...
+
+    def fail_rotor(self, index: int) -> None:
+        """Rotor ``index`` (0-based) produces no thrust from now on, its motor stopped."""
+        ...
+
+    def degrade_rotor(self, index: int, fraction: float) -> None:
+        """Rotor ``index`` (0-based) produces only ``fraction`` (in [0, 1]) of its thrust from
+        now on, its motor driven as commanded."""
+        ...
+
 
 def __getattr__(name: str) -> Any:
     # The MuJoCo plant imports mujoco: only when asked for, so that the paper plant and the

@@ -347,7 +347,7 @@ class Governor:
         p["dt"] = dt
         p["engage_steps"] = steps(settings.engage_after)
         p["release_steps"] = steps(settings.release_after)
-        p["blend"] = float(__import__("os").environ.get("TQ_BLEND", settings.blend_time))
+        p["blend"] = settings.blend_time
         p["yaw_steps"] = steps(settings.yaw_after)
         p["yaw_omega"] = settings.yaw_bandwidth
         p["probe_every"] = steps(settings.probe_every)

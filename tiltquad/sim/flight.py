@@ -362,7 +362,7 @@ def simulate(
 
     controller.reset()
     plant.reset()
-    if hasattr(plant, "refresh"):
+    if actuated:
         plant.refresh()
 
     # The controller: compiled, or Python through callbacks.
