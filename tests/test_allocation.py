@@ -767,7 +767,7 @@ def test_check_trajectory_reports_saturation_ranges(allocator: Allocator) -> Non
 def test_to_json(allocator: Allocator) -> None:
     out = to_json(allocator.allocate([1, 2, 30, 0.1, 0.0, -0.1]))
     assert set(out) == {"feasible", "margin", "residual", "thrust", "rotor_speed", "servo",
-                        "push"}
+                        "push", "active", "stage", "qp_step", "failed_rotors", "unmet"}
     assert len(out["residual"]) == 6 and all(len(out[k]) == 4 for k in ("thrust", "servo"))
     assert json.loads(json.dumps(out)) == out
 

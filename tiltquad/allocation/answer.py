@@ -140,7 +140,9 @@ def to_json(allocation: Allocation) -> dict[str, Any]:
     Returns:
         ``{"feasible": bool, "margin": float, "residual": [6], "thrust": [n] (N),
         "rotor_speed": [n] (rad/s), "servo": [n] (rad, joints servo{i}), "push": [n]
-        (rad, joints push{i})}``.
+        (rad, joints push{i}), "active": [labels] (`Allocation.active`: ``[i]`` is the
+        0-based rotor index), "stage": str, "qp_step": str, "failed_rotors": [1-based rotor
+        numbers], "unmet": str (`Allocation.unmet`)}``.
     """
     return {
         "feasible": bool(allocation.feasible),
@@ -150,6 +152,11 @@ def to_json(allocation: Allocation) -> dict[str, Any]:
         "rotor_speed": allocation.rotor_speed.tolist(),
         "servo": allocation.servo.tolist(),
         "push": allocation.push.tolist(),
+        "active": list(allocation.active),
+        "stage": allocation.stage,
+        "qp_step": allocation.qp_step,
+        "failed_rotors": [i + 1 for i in allocation.failed],
+        "unmet": allocation.unmet,
     }
 
 

@@ -301,7 +301,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="body force about the centre of mass, N")
     alloc.add_argument("--torque", type=finite, nargs=3, metavar=("TX", "TY", "TZ"),
                        help="body torque, N m (default 0 0 0)")
-    alloc.add_argument("--json", action="store_true", help="print the answer as JSON")
+    alloc.add_argument("--failed", metavar="I,J",
+                       help="rotors failed (1-based like --fail-rotor, e.g. 1,3): the answer "
+                            "over the others, with the failure priorities")
+    alloc.add_argument("--json", action="store_true",
+                       help="print the answer as JSON (with the active limits, the stage and "
+                            "the unmet priority)")
     alloc.add_argument("--check-trajectory", choices=("paper",),
                        help="check the wrench the paper's 6-DOF reference needs, instant by "
                             "instant")
