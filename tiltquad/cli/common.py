@@ -269,8 +269,10 @@ def report_stop(log: FlightLog) -> None:
 
 
 def notable(event: tuple[float, str, str]) -> bool:
-    """Events worth a line on the terminal: faults, errors, the saturation summary, the exit
-    (the saturation changes themselves are in the log)."""
+    """Events worth a line on the terminal: faults, detections, the governor's changes,
+    errors, the saturation summary, the exit (the saturation changes themselves are in the
+    log)."""
     t, level, text = event
-    return (level == "ERROR" or text.startswith(("fault", "exit", "gust"))
+    return (level == "ERROR" or text.startswith(("fault", "exit", "gust", "detector",
+                                                  "governor"))
             or text.startswith("allocation saturated in"))
