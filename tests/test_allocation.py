@@ -1417,6 +1417,99 @@ def test_lift_floor_on_chained_saturated_calls(model: mujoco.MjModel,
     assert checked >= 60
 
 
+def roll_pitch_oracle(allocator: Allocator, wrench: np.ndarray, failed: tuple[int, ...],
+                      up: np.ndarray) -> tuple[float, float]:
+    """The failure priorities' first two levels, solved by Clarabel over the allocator's QP
+    set (failed rotors f_i = 0): L = min(up . u, lift_floor, max up . A_u f), then
+    r* = min ||A_xy f - tau_xy|| s.t. up . A_u f >= L. Returns (L, r*)."""
+    a = allocator.wrench_matrix
+    n = allocator.n_rotors
+    nvar = 3 * n + 1  # f, s (an epigraph variable)
+    g = up @ a[:3]
+    rows, rhs, cones = [], [], []
+    for i in range(n):
+        cols = slice(3 * i, 3 * i + 3)
+        if i in failed:
+            block = np.zeros((3, nvar))
+            block[:, cols] = np.eye(3)
+            rows.append(block)
+            rhs.append(np.zeros(3))
+            cones.append(clarabel.ZeroConeT(3))
+        else:
+            block, block_rhs = _qp_set_rows(allocator, i, cols, nvar)
+            rows.append(block)
+            rhs.append(block_rhs)
+            cones.append(clarabel.NonnegativeConeT(len(block_rhs)))
+
+    def solve(cost, extra_rows, extra_rhs, extra_cones):
+        opts = clarabel.DefaultSettings()
+        opts.verbose = False
+        opts.tol_gap_abs = opts.tol_gap_rel = opts.tol_feas = 1e-10
+        solver = clarabel.DefaultSolver(
+            sp.csc_matrix((nvar, nvar)), cost, sp.csc_matrix(np.vstack(rows + extra_rows)),
+            np.concatenate(rhs + extra_rhs), cones + extra_cones, opts)
+        solution = solver.solve()
+        assert str(solution.status) in ("Solved", "AlmostSolved"), solution.status
+        return np.array(solution.x)
+
+    top = float(g @ solve(np.r_[-g, 0.0], [], [], [])[: 3 * n])
+    floor = min(float(up @ wrench[:3]), allocator.lift_floor, top)
+    lift_row = np.r_[-g, 0.0][None, :]
+    cone = np.zeros((3, nvar))
+    cone[0, -1] = -1
+    cone[1:, : 3 * n] = -a[3:5]
+    cost = np.zeros(nvar)
+    cost[-1] = 1
+    x = solve(cost, [lift_row, cone], [np.array([-floor]), np.r_[0.0, -wrench[3:5]]],
+              [clarabel.NonnegativeConeT(1), clarabel.SecondOrderConeT(3)])
+    return floor, float(np.linalg.norm(a[3:5] @ x[: 3 * n] - wrench[3:5]))
+
+
+# N m: QP (c') weights the roll/pitch error W = 1e6 times the rest, which leaves it within
+# about 4e-3 N m of the least (tiltquad.allocation.priority); 1e-2 N m is 0.5 % of the
+# roll/pitch torque one rotor gives at its arm (20 N x 0.3 m / 3).
+WEIGHTED_SLACK = 1e-2
+
+
+@pytest.mark.parametrize("failed", [(0,), (2,)], ids=["rotor1-failed", "rotor3-failed"])
+def test_failure_priorities_against_the_conic_oracle(model: mujoco.MjModel,
+                                                     failed: tuple[int, ...]) -> None:
+    """With a rotor failed, saturated demands at random attitudes: the answer lifts at least
+    L along up and meets the roll/pitch torque where it is attainable above that floor (to
+    1e-6 N m), else misses it by at most the least possible (Clarabel) plus WEIGHTED_SLACK;
+    ``unmet`` names the first part of the demand not met: roll_pitch where the oracle says it
+    is out of reach by a clear margin, force or yaw (whichever the residual shows first)
+    where it is attainable."""
+    rng = np.random.default_rng(71 + sum(failed))
+    allocator = Allocator(model, lift_floor=1.15 * WEIGHT)
+    counts = {"roll_pitch": 0, "force": 0, "yaw": 0, "lift": 0}
+    for _ in range(60):
+        up = random_up(rng)
+        wrench = np.concatenate([up * WEIGHT * rng.uniform(0.9, 1.6) + rng.normal(size=3) * 15,
+                                 rng.normal(size=3) * 0.6])
+        answer = allocator.allocate(wrench, failed=set(failed), up=up)
+        assert_within_limits(allocator, answer)
+        if answer.feasible:
+            assert answer.unmet == ""
+            continue
+        floor, rp_error = roll_pitch_oracle(allocator, wrench, failed, up)
+        assert float(up @ answer.achieved[:3]) >= floor - 1e-6
+        err = float(np.linalg.norm(answer.residual[3:5]))
+        assert rp_error - 1e-6 <= err <= rp_error + WEIGHTED_SLACK, (err, rp_error)
+        if rp_error <= 1e-9:
+            assert err <= 1e-6
+        counts[answer.unmet] += 1
+        if rp_error > 10 * WEIGHTED_SLACK:
+            assert answer.unmet in ("roll_pitch", "lift"), answer.unmet
+        elif rp_error <= 1e-9:
+            tol = allocator.tolerance
+            expected = "force" if np.abs(answer.residual[:3]).max() > tol else "yaw"
+            assert answer.unmet == expected
+    print(f"\nfailed={failed}: {counts}")
+    # Both kinds of saturation took part.
+    assert counts["roll_pitch"] >= 5 and counts["force"] + counts["yaw"] >= 5, counts
+
+
 @pytest.mark.parametrize("up, match", [([0, 0], "3 numbers"), ("abc", "3 numbers"),
                                        ([0, 0, 0], "nonzero"), ([0, math.nan, 1], "finite"),
                                        ([0, 0, math.inf], "finite")])
@@ -1463,7 +1556,9 @@ def test_simulate_passes_the_up_axis_and_the_floor_shows_in_the_log(
     from tiltquad.sim import simulate
 
     plant = MujocoPlant()
-    recorder = _UpRecorder(Allocator(plant.model, lift_floor=1.15 * WEIGHT), plant)
+    # The intact vehicle's order (the failure priorities want the governor in flight).
+    recorder = _UpRecorder(Allocator(plant.model, lift_floor=1.15 * WEIGHT,
+                                     failure_priority=False), plant)
     log = simulate(plant, make_controller("aftnc", plant.params, dt=plant.dt), 1.0,
                    allocator=recorder, plant_name="mujoco",
                    faults=FaultSchedule.of(RotorFailure(1, 0.3)))
