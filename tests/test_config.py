@@ -21,12 +21,13 @@ from tiltquad.uncertainty import Uncertainty
 TIMING = ("wall_s", "realtime_factor")
 
 FULL = RunConfig(
-    plant="mujoco", variant="ideal", integrator="implicitfast", controller="anc", reference="figure8", duration=3.5,
+    plant="mujoco", variant="ideal", integrator="implicitfast", controller="anc",
+    reference="figure8", duration=3.5,
     dt=0.002, seed=7, xi0=(0.1, -0.2, 0.3), eta0=(0.05, 0.0, -0.1), inertia_scale=0.5,
     rot_damping_scale=2.0, trans_damping_scale=0.0, sensor_noise=(0.001, 0.002, 0.003, 0.004),
     gusts=("3,0,0@1-2",), faults=("fail-rotor 2@1.5", "stuck-servo push3@2"),
     gains={"rot.k1": 0.6, "tra.beta": 0.97, "rot.nodes": 64}, lift_floor=1.2,
-    log_window=1.0, windows=((1.0, 3.0),))
+    governor=False, detector=True, log_window=1.0, windows=((1.0, 3.0),))
 
 
 def test_json_round_trip_keeps_every_field_and_the_id():
@@ -37,6 +38,7 @@ def test_json_round_trip_keeps_every_field_and_the_id():
     assert data["format"] == 1
     assert data["gains"] == {"rot.k1": [0.6, 0.6, 0.6], "rot.nodes": 64, "tra.beta": 0.97}
     assert data["faults"] == ["fail-rotor 2@1.5", "stuck-servo push3@2"]
+    assert data["governor"] is False and data["detector"] is True
     # The defaults are tiltquad fly's; a missing key takes its default.
     assert RunConfig.from_json("{}") == RunConfig()
     assert RunConfig().variant == "realistic" and RunConfig(plant="paper").variant is None
@@ -113,6 +115,12 @@ def test_build_gives_each_field_to_its_object():
     default = build(RunConfig(duration=2.0, faults=("fail-rotor 1@1",)))
     assert default.allocator.lift_floor == pytest.approx(FAULT_LIFT_FLOOR * weight, rel=1e-12)
     assert build(RunConfig(duration=2.0)).allocator.lift_floor is None
+    # The governor and the detector as the fields say (FULL: off, on), by default with a
+    # rotor fault (known: the governor; unannounced: both), else none.
+    assert flight.governor is None and flight.detector is not None
+    assert default.governor is not None and default.detector is None
+    plain = build(RunConfig(duration=2.0))
+    assert plain.governor is None and plain.detector is None
 
 
 @pytest.mark.parametrize("config, text", [

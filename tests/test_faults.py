@@ -219,3 +219,35 @@ def test_fly_silent_failure_writes_the_fault_metrics(tmp_path, capsys):
     assert m["detected_rotors"] == [4] and 0 < m["detection_delay_s"] <= 0.2
     assert math.isfinite(m["min_altitude_above_floor"])
     assert "detector: rotor 4 lost its thrust" in capsys.readouterr().out
+
+
+def test_the_fault_study_spec_is_the_fault_table():
+    from pathlib import Path
+
+    from tiltquad.campaign import load_spec, parse_spec
+    from tiltquad.cli.faults import CASES, fault_spec
+
+    example = load_spec(Path(__file__).parents[1] / "examples" / "fault_study.toml")
+    table = parse_spec(fault_spec(["aftnc", "anc"], "paper", 20.0, 10.0))
+    assert len(table.runs) == 2 * len(CASES)
+    assert sorted((r.controller, r.faults) for r in example.runs) == sorted(
+        (r.controller, r.faults) for r in table.runs)
+
+
+def test_faults_command_writes_the_table(tmp_path, capsys):
+    out = tmp_path / "faults"
+    code = main(["faults", "--controller", "anc", "--duration", "0.3", "--at", "0.1",
+                 "--jobs", "1", "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    data = json.loads((out / "faults.json").read_text())
+    from tiltquad.cli.faults import CASES
+
+    assert [e["case"] for e in data["runs"]] == [name for name, _ in CASES]
+    assert all(e["controller"] == "anc" for e in data["runs"])
+    silent = [e for e in data["runs"] if e["case"].endswith("silent")]
+    assert all(e["detection_delay_s"] is None or 0 < e["detection_delay_s"] <= 0.2
+               for e in silent)
+    text = (out / "faults.txt").read_text()
+    assert text.splitlines()[0] in printed and "rotors 1+3 (opposite)" in text
+    assert (out / "faults.png").stat().st_size > 0 and (out / "results.parquet").exists()

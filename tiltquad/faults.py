@@ -17,15 +17,15 @@ are logged as events (t, "WARN", text) in ``FlightLog.events``.
   thrust of its spin speed (a damaged propeller), unknown to the allocator; the controller's
   adaptation is the answer to it.
 * `StuckJoint` (``servo{i}`` or ``push{i}``): from t on the hinge's position actuator holds the
-  angle the joint had at t (`tiltquad.plants.MujocoPlant.stick_joint`). The allocator is not told (its API has no
-  stuck-joint input); the controller sees the effect through the state.
+  angle the joint had at t (`tiltquad.plants.MujocoPlant.stick_joint`). The allocator is not
+  told (its API has no stuck-joint input); the controller sees the effect through the state.
 * `SensorNoise`: zero-mean Gaussian noise, independent per component and per step, added to the
   state the controller sees (eta in rad, eta_dot in rad/s, xi in m, xi_dot in m/s); the plant,
   the log's state columns and the exit checks keep the true state. Seeded: the same seed gives
   the same noise.
 * `Gust`: a constant extra force (world frame, N) at the core body's centre of mass over
-  [t0, t1), through MuJoCo's ``xfrc_applied`` (`tiltquad.plants.MujocoPlant.set_external_force`). Overlapping
-  gusts add.
+  [t0, t1), through MuJoCo's ``xfrc_applied``
+  (`tiltquad.plants.MujocoPlant.set_external_force`). Overlapping gusts add.
 
 Rotor failures, stuck joints and gusts need the MuJoCo plant (the paper plant of eq. (3) takes a
 body wrench and has neither rotors nor an external-force input); `FaultSchedule.check` says so

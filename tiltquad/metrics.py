@@ -26,7 +26,8 @@ the flight, at t_f the first one's start:
     detection_delay_s                           (s: from the first unannounced rotor fault to
                                                  the detector naming that rotor; None if there
                                                  is none or it was not found)
-    detected_rotors                             (the rotors the detector named, 1-based)
+    detected_rotors                             (the rotors the detector named, 1-based; also
+                                                 without a fault when a detector flew)
     governor_active_fraction                    (of the log's rows with the attitude reference
                                                  governed, roll/pitch or yaw blend > 0; 0
                                                  without a governor)
@@ -154,8 +155,10 @@ def fault_metrics(log: FlightLog) -> dict[str, Any]:
     """The rotor-fault keys of the metrics (module docstring); {} for a flight without a rotor
     fault (``log.extra["faults"]``, `tiltquad.sim.simulate`)."""
     faults = log.extra.get("faults") or []
-    if not faults:
-        return {}
+    detections = log.extra.get("detections") or []
+    if not faults:  # a detector without a fault: what it named (a false alarm)
+        return ({"detected_rotors": [int(r) for _, r in detections]}
+                if log.extra.get("detector") is not None else {})
     t = log.t
     end = log.duration_s
     t_f = min(f["t"] for f in faults)
@@ -171,7 +174,6 @@ def fault_metrics(log: FlightLog) -> dict[str, Any]:
         "max_sink_rate_post_fault": (float(max(0.0, np.nanmax(-log.xi_dot[after, 2])))
                                      if after.any() else None),
     }
-    detections = log.extra.get("detections") or []
     silent = [f for f in faults if f["kind"] != "failure"]
     delay = None
     if silent:

@@ -17,7 +17,8 @@ range, and exit code 2, before any work starts; outputs are written atomically.
 FLIGHT OPTIONS: [--duration S] [--dt S] [--seed N] [--model F.xml] [--gain KEY=VALUE ...]
 [--xi0 X,Y,Z] [--eta0 PHI,THETA,PSI] [--uncertainty-scale K[,KG,KD]]
 [--fail-rotor I@T[:silent] ...] [--degrade-rotor I@T:K ...] [--lift-floor K]
-[--governor on|off] [--detector on|off] [--stuck-servo NAME@T ...] [--sensor-noise SA,SP[,SAD,SPD]] [--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
+[--governor on|off] [--detector on|off] [--stuck-servo NAME@T ...]
+[--sensor-noise SA,SP[,SAD,SPD]] [--gust FX,FY,FZ@T0-T1 ...] [--log-window S]
 (the fields of a run's config, `tiltquad.config.RunConfig`; ``--config RUN.json`` replays a
 run and takes none of them: exit 2)
 
