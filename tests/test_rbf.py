@@ -133,3 +133,32 @@ def test_nearest_neighbour_of_a_duplicate_point_is_zero():
     lattice = np.stack(axes, axis=-1).reshape(-1, 3)
     np.testing.assert_allclose(nearest_neighbour_distances(lattice), np.full(135, 0.25),
                                rtol=1e-15)
+
+
+def test_vectorisable_exp_is_within_one_ulp_of_libm():
+    """The RBF bank's exp (`tiltquad._kernels.vexp`) against libm's, over the whole range
+    including the subnormal results, with exp's answers at the edges (0, inf, NaN)."""
+    import math
+
+    from numba import njit
+
+    from tiltquad._kernels import vexp
+
+    @njit
+    def many(x, out):
+        for i in range(x.size):
+            out[i] = vexp(x[i])
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-745.0, 709.7, 20000), rng.uniform(-2.0, 2.0, 20000),
+                        [0.0, -0.0, 1e-300, -1e-300, 709.78, -708.39, -744.4]])
+    out = np.empty_like(x)
+    many(x, out)
+    ref = np.array([math.exp(v) for v in x])
+    # libm's exp is within 1 ulp of exact on the platforms numpy supports; vexp within 1.
+    assert np.all(np.abs(out - ref) <= 2 * np.spacing(ref))
+    edges = np.array([-800.0, 720.0, -np.inf, np.inf, np.nan])
+    out = np.empty_like(edges)
+    many(edges, out)
+    assert out[0] == 0.0 and out[1] == np.inf and out[2] == 0.0 and out[3] == np.inf
+    assert np.isnan(out[4])

@@ -575,6 +575,69 @@ def lowrank_adapt_buffers(rows, core, vec, a, w, max_rank, rtol, s_bar, b0, e, g
            out_estimate)
 
 
+@intrinsic
+def _float_bits(typingctx, x):
+    """The IEEE 754 bits of a float64 as an int64 (a bitcast)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, i):
+    """The float64 with the IEEE 754 bits of an int64 (a bitcast)."""
+    if i != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+#: `vexp`'s constants: its argument range (below: 0, above: inf, as exp), the round-to-integer
+#: shifter 1.5 2^52 and its bits, 1 / ln 2, ln 2 in two parts (ln2_hi has 32 significant
+#: bits, so k ln2_hi is exact for |k| < 2^21) and the coefficients of the rational
+#: approximation of exp on [-ln2 / 2, ln2 / 2] (FDLIBM's e_exp.c).
+_EXP_LO, _EXP_HI = -1400.0, 710.0
+_EXP_SHIFT = 6755399441055744.0
+_EXP_SHIFT_BITS = 0x4338000000000000
+_INV_LN2 = 1.44269504088896338700e00
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_EXP_P1 = 1.66666666666666019037e-01
+_EXP_P2 = -2.77777777770155933842e-03
+_EXP_P3 = 6.61375632143793436117e-05
+_EXP_P4 = -1.65339022054652515390e-06
+_EXP_P5 = 4.13813679705723846039e-08
+
+
+@njit(cache=True, error_model="numpy")
+def vexp(x):
+    """exp(x) for a float64, within 1 ulp of the exact value, as plain IEEE operations
+    without branches, so that a loop of it vectorises without fast-math (libm's exp is a
+    call per element): x = k ln 2 + r (|r| <= ln2 / 2, k rounded by the shifter), FDLIBM's
+    rational approximation of exp(r), and 2^k applied as two exact powers of two (the
+    result is rounded once, also where it is subnormal). Underflows to 0 below about -745.1,
+    overflows to inf above about 709.8; NaN stays NaN. The same bits on every CPU and in
+    every loop (scalar or vector: no reductions, no FMA contraction)."""
+    x = min(max(x, _EXP_LO), _EXP_HI)
+    t = x * _INV_LN2 + _EXP_SHIFT
+    kf = t - _EXP_SHIFT  # k = round(x / ln 2), exactly
+    hi = x - kf * _LN2_HI
+    lo = kf * _LN2_LO
+    r = hi - lo
+    rr = r * r
+    c = r - rr * (_EXP_P1 + rr * (_EXP_P2 + rr * (_EXP_P3 + rr * (_EXP_P4 + rr * _EXP_P5))))
+    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
+    k = _float_bits(t) - _EXP_SHIFT_BITS
+    k1 = _float_bits(kf * 0.5 + _EXP_SHIFT) - _EXP_SHIFT_BITS  # round(k / 2)
+    k2 = k - k1  # both in [-1011, 513] over the clamped range: normal powers of two
+    return (y * _bits_float((k1 + 1023) << 52)) * _bits_float((k2 + 1023) << 52)
+
+
 @njit(cache=True)
 def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
     """The stacked Gaussian regressor of `tiltquad.rbf.RBFBank` into out (n,):
@@ -604,7 +667,7 @@ def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
         for j in range(a_col.shape[0]):
             acc_col[j] += a_col[j] * x
     for row in range(n):
-        out[row] = math.exp(acc[row])
+        out[row] = vexp(acc[row])  # vectorised (`vexp`)
 
 
 @njit(cache=True)

@@ -265,11 +265,10 @@ def _rotational_inputs(eta, eta_dot, out):
 
 @njit(cache=True)
 def _frobenius(w):
-    sq = 0.0
-    for j in range(w.shape[0]):
-        for i in range(w.shape[1]):
-            sq += w[j, i] * w[j, i]
-    return math.sqrt(sq)
+    """|W| (Frobenius) of a C-contiguous (m, 3) array, its squares summed in vector lanes
+    (`tiltquad._kernels._dot`: a fixed order, the same bits on every CPU)."""
+    flat = w.reshape(w.shape[0] * w.shape[1])
+    return math.sqrt(_kernels._dot(flat, flat))
 
 
 @njit(cache=True)
