@@ -24,7 +24,7 @@ from tiltquad.references import (
     RefSample,
     YawSpin,
 )
-from tiltquad.sim import simulate
+from tiltquad.sim import hook_calls, simulate
 from tiltquad.state import Wrench
 
 PARAMS = vehicle_params(load_model())
@@ -206,6 +206,25 @@ def test_the_hook_sees_the_plant_every_k_steps():
     for k, t, xi in seen:
         assert t == pytest.approx(k * 1e-3)
         np.testing.assert_allclose(xi, log.xi[k], atol=1e-15)
+
+
+def test_a_fractional_hook_period_spreads_the_calls_evenly():
+    seen = []
+    log = simulate(PaperPlant(PARAMS), make_controller("anc", PARAMS), 0.02,
+                   hook=lambda plant, k: seen.append((k, plant.t)), hook_every=2.5)
+    # round(2.5 i), halves up: 0, 3, 5, 8, 10, ...; as many as hook_calls says.
+    assert [k for k, _ in seen] == [0, 3, 5, 8, 10, 13, 15, 18, 20]
+    assert len(seen) == hook_calls(log.t.size - 1, 2.5)
+    assert all(t == pytest.approx(k * 1e-3) for k, t in seen)
+
+
+@pytest.mark.parametrize("bad", [0.5, 0, float("nan"), float("inf"), True, "2"])
+def test_a_bad_hook_period_is_refused_before_anything_runs(bad):
+    plant = PaperPlant(PARAMS)
+    with pytest.raises(ValueError, match="hook_every must be a number of steps >= 1"):
+        simulate(plant, make_controller("anc", PARAMS), 0.1, hook=lambda p, k: None,
+                 hook_every=bad)
+    assert plant.t == 0.0
 
 
 @pytest.mark.parametrize("bad, error", [

@@ -18,7 +18,7 @@ from tiltquad import rerun_log as rl
 from tiltquad.allocation import Allocator
 from tiltquad.control import make_controller
 from tiltquad.plants import MujocoPlant
-from tiltquad.sim import simulate
+from tiltquad.sim import hook_step, simulate
 
 RERUN = Path(sys.executable).with_name("rerun")
 SIZE = (160, 120)  # small frames where the size does not matter
@@ -56,28 +56,41 @@ def recorded(backend, tmp_path_factory):
 # Frames: how many, and when
 
 
+def frame_steps(count: int, every: float) -> np.ndarray:
+    return np.array([hook_step(i, every) for i in range(count)], dtype=np.int64)
+
+
 def test_frame_schedule():
-    assert video.frame_every(30, 1e-3) == 33  # 1 / (30 * 0.001) = 33.3
-    assert video.frame_every(240, 1e-3) == 4
+    every = video.frame_every(30, 1e-3)
+    assert every == pytest.approx(1000 / 30, rel=1e-12)  # spread evenly: 33 or 34 steps
+    assert list(frame_steps(7, every)) == [0, 33, 67, 100, 133, 167, 200]
+    # Frame i is never more than half a step from i / fps.
+    steps = frame_steps(3001, every)
+    assert np.abs(steps * 1e-3 - np.arange(3001) / 30).max() <= 0.5e-3 + 1e-12
+    assert video.frame_every(25, 1e-3) == 40 and isinstance(video.frame_every(25, 1e-3), int)
+    assert video.frame_every(240, 1e-3) == pytest.approx(1000 / 240, rel=1e-12)
     assert video.frame_every(30, 0.05) == 1  # never less than one step
-    assert video.frame_count(3000, 33) == 91  # k = 0, 33, ..., 2970
-    assert video.frame_count(2970, 33) == 91 and video.frame_count(2969, 33) == 90
+    assert video.frame_count(3000, every) == 91  # k = 0, 33, 67, ..., 3000
+    assert video.frame_count(2999, every) == 90
+    assert video.frame_count(3000, 40) == 76 and video.frame_count(2999, 40) == 75
 
 
-def test_mp4_has_a_frame_every_33_steps(recorded):
+def test_mp4_has_30_frames_a_second(recorded):
     log, rec = recorded["log"], recorded["rec"]
     assert log.status == "completed"
     steps = log.t.size - 1
-    every = rec.every
-    assert every == 33
-    expected = video.frame_count(steps, every)
+    expected = video.frame_count(steps, rec.every)
     assert abs(expected - DURATION * FPS) <= 1 and rec.frames == expected
     info = video.read_video_info(recorded["options"].path)
     assert info["codec"] == "h264" and (info["width"], info["height"]) == SIZE
     assert info["frames"] == info["decoded"] == expected
-    # Presentation times are k dt: the video plays in real time.
-    np.testing.assert_allclose(info["pts_s"], np.arange(expected) * every * log.dt, atol=1e-9)
-    np.testing.assert_array_equal(sorted(recorded["seen"]), np.arange(expected) * every)
+    # 30 frames a second: the stream's rate, and the frames' times over the flight.
+    assert info["rate"] == pytest.approx(FPS, rel=1e-3)
+    assert (expected - 1) / info["pts_s"][-1] == pytest.approx(FPS, rel=1e-9)
+    # Presentation times are the steps' times k dt: the video plays in real time.
+    np.testing.assert_allclose(info["pts_s"], frame_steps(expected, rec.every) * log.dt,
+                               atol=1e-9)
+    np.testing.assert_array_equal(sorted(recorded["seen"]), frame_steps(expected, rec.every))
 
 
 def test_mp4_frames_are_the_rendered_images(recorded):
@@ -88,7 +101,7 @@ def test_mp4_frames_are_the_rendered_images(recorded):
         decoded = [f.to_ndarray(format="rgb24").astype(float)
                    for _, f in zip(range(3), container.decode(video=0))]
     for i, image in enumerate(decoded):
-        rendered = seen[i * recorded["rec"].every].astype(float)
+        rendered = seen[hook_step(i, recorded["rec"].every)].astype(float)
         assert rendered.shape == (SIZE[1], SIZE[0], 3) and rendered.std() > 10  # a picture
         error = np.abs(image - rendered).mean()
         # Within the lossy coding's error, and far from the image upside down.
@@ -128,7 +141,7 @@ def test_rrd_video_stream_on_sim_time(recorded):
 
     log, rec = recorded["log"], recorded["rec"]
     rows = video_rows(recorded["rrd"])
-    steps = np.arange(rec.frames) * rec.every
+    steps = frame_steps(rec.frames, rec.every)
     assert len(rows["sample"]) == rec.frames == len(rec.encoded)
     np.testing.assert_array_equal(rows["step"], steps)
     np.testing.assert_array_equal(rows["t"], np.round(steps * log.dt * 1e9).astype(np.int64))

@@ -13,12 +13,13 @@ A `VideoRecorder` is a hook of `tiltquad.sim.simulate`::
                        hook=recorder, hook_every=recorder.every)
     write_rrd(log, "flight.rrd", model=plant.render_model, video=recorder.encoded)
 
-Frames. A frame is rendered before control step k for every k that is a multiple of
-``every = frame_every(fps, dt) = max(1, round(1 / (fps dt)))``, from the plant's state at step
-k, so a flight of K control steps that completes has ``frame_count(K, every) = K // every + 1``
-frames (the first at t = 0), e.g. 91 for 3 s at 1 kHz and 30 fps (every = 33 steps). Frame i
-has the presentation time k dt exactly: the video plays in real time at the effective rate
-1 / (every dt) (30.3 fps there).
+Frames. Frame i is rendered before control step k_i = round(i every), ``every =
+frame_every(fps, dt) = 1 / (fps dt)`` steps (`tiltquad.sim.hook_step`), from the plant's state
+at step k_i: at 1 kHz and 30 fps, every = 33.3 and the frames fall on steps 0, 33, 67, 100,
+..., never more than half a control step from i / fps. A flight of K control steps that
+completes has ``frame_count(K, every)`` frames (the first at t = 0), e.g. 91 for 3 s. Frame
+i has the presentation time k_i dt exactly, the time of the state it shows; the stream's
+frame rate is fps, and the video plays in real time.
 
 Memory stays bounded: each frame is encoded as soon as it is rendered and never kept as pixels;
 with ``keep_samples`` the encoded frames (a few kB each) are kept for the .rrd.
@@ -64,7 +65,7 @@ __all__ = [
 ]
 
 DEFAULT_FPS = 30.0
-"""Frames per second asked for by default (the effective rate is 1 / (every dt))."""
+"""Frames per simulated second by default."""
 MAX_FPS = 240.0
 """Largest frame rate accepted, frames/s."""
 DEFAULT_SIZE = (640, 480)
@@ -123,21 +124,27 @@ class VideoOptions:
     camera: str = DEFAULT_CAMERA
     quality: str = "fast"
 
-    def every(self, dt: float) -> int:
+    def every(self, dt: float) -> float:
         """Control steps between frames for control period ``dt`` (s): `frame_every`."""
         return frame_every(self.fps, dt)
 
 
-def frame_every(fps: float, dt: float) -> int:
-    """Control steps between two frames: ``max(1, round(1 / (fps dt)))`` for ``fps`` frames/s
-    and control period ``dt`` s."""
-    return max(1, int(round(1.0 / (float(fps) * float(dt)))))
+def frame_every(fps: float, dt: float) -> float:
+    """Control steps between two frames, 1 / (fps dt) (at least 1), for ``fps`` frames/s and
+    control period ``dt`` s: an int when it is one to 1e-9 (25 fps at 1 kHz: 40), else a
+    float (30 fps at 1 kHz: 33.33; frame i falls on step round(i every))."""
+    every = max(1.0, 1.0 / (float(fps) * float(dt)))
+    nearest = round(every)
+    return int(nearest) if abs(every - nearest) <= 1e-9 * every else every
 
 
-def frame_count(steps: int, every: int) -> int:
-    """Frames of a completed flight of ``steps`` control steps with a frame every ``every``
-    steps (one before each step k = 0, every, 2 every, ... <= steps): ``steps // every + 1``."""
-    return int(steps) // int(every) + 1
+def frame_count(steps: int, every: float) -> int:
+    """Frames of a completed flight of ``steps`` control steps with frame i before step
+    round(i every), i = 0, 1, ... (`tiltquad.sim.hook_calls`): 91 for 3000 steps at every =
+    1000/30."""
+    from .sim.flight import hook_calls
+
+    return hook_calls(int(steps), every)
 
 
 def parse_size(size: str | tuple[int, int] | list[int]) -> tuple[int, int]:
@@ -444,7 +451,7 @@ class EncodedVideo:
         keyframes: whether each sample is a keyframe (IDR), (F,) bool.
         dt: the control period, s.
         width, height: frame size, pixels.
-        fps: effective frame rate 1 / (every dt), frames/s.
+        fps: frame rate, frames per simulated second (1 / (every dt)).
         camera: the camera's name.
         codec: ``"H264"``.
     """
@@ -511,7 +518,7 @@ class VideoRecorder:
         preset: x264 preset (``ultrafast`` .. ``veryslow``).
 
     Attributes:
-        every: control steps between frames (`frame_every`).
+        every: control steps between frames (`frame_every`; a float spreads them evenly).
         frames: frames rendered so far.
         render_s, encode_s: time spent rendering and encoding so far, s.
         encoded: the `EncodedVideo` after a successful close with ``keep_samples``, else None.
@@ -576,7 +583,9 @@ class VideoRecorder:
         time_base = Fraction(self.dt).limit_denominator(1_000_000)
         if not math.isclose(float(time_base), self.dt, rel_tol=1e-12):
             time_base = Fraction(self.dt)
-        stream = container.add_stream(ENCODER, rate=Fraction(1, 1) / (self.every * time_base))
+        # The nominal rate (30/1 at 30 fps); each frame's pts is the step of its state.
+        rate = Fraction(1, 1) / (Fraction(self.every).limit_denominator(100_000) * time_base)
+        stream = container.add_stream(ENCODER, rate=rate)
         stream.width, stream.height = self.options.width, self.options.height
         stream.pix_fmt = "yuv420p"
         ctx = stream.codec_context
@@ -691,6 +700,7 @@ def read_video_info(path: str | os.PathLike[str], *, decode: bool = True) -> dic
     Returns:
         ``{"codec", "width", "height", "frames" (the container's count), "decoded" (frames
         decoded, or None), "pts_s" (presentation times of the decoded frames, s, or None),
+        "rate" (the stream's average frame rate, frames/s, as ffprobe's avg_frame_rate),
         "duration_s"}``.
 
     Raises:
@@ -709,6 +719,7 @@ def read_video_info(path: str | os.PathLike[str], *, decode: bool = True) -> dic
             "codec": stream.codec_context.name, "width": stream.codec_context.width,
             "height": stream.codec_context.height, "frames": int(stream.frames),
             "decoded": None, "pts_s": None,
+            "rate": float(stream.average_rate) if stream.average_rate else None,
             "duration_s": (float(stream.duration * stream.time_base)
                            if stream.duration is not None else None),
         }

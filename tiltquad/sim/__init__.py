@@ -14,12 +14,14 @@ from .flight import (
     SATURATION_EVENTS_MAX,
     SINGULARITY_MARGIN,
     QpAllocation,
+    hook_calls,
+    hook_step,
     simulate,
 )
 from .log import EXCITATION_EVERY, PEAK_BYTES_PER_ROW, STATUSES, FlightLog, log_rows
 
 __all__ = [
     "BLOCK", "EXCITATION_EVERY", "FlightLog", "PEAK_BYTES_PER_ROW", "QpAllocation",
-    "RUNAWAY_ERROR", "SATURATION_EVENTS_MAX", "SINGULARITY_MARGIN", "STATUSES", "log_rows",
-    "simulate",
+    "RUNAWAY_ERROR", "SATURATION_EVENTS_MAX", "SINGULARITY_MARGIN", "STATUSES", "hook_calls",
+    "hook_step", "log_rows", "simulate",
 ]

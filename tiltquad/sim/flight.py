@@ -13,7 +13,8 @@ between the steps where something happens outside the loop (the timeline):
 * the ring buffer of a ``log_window`` wraps (its rows are folded into the running statistics);
 * the P1/P2 excitation check of an estimation scheme is sampled (every `EXCITATION_EVERY`
   steps);
-* ``progress`` is called (every 1000 steps), a ``hook`` (every ``hook_every`` steps).
+* ``progress`` is called (every 1000 steps), a ``hook`` (at the steps `hook_step` gives:
+  every ``hook_every`` steps, spread evenly when ``hook_every`` is not an integer).
 
 Exit statuses: ``completed``; ``diverged`` (a non-finite state or command, a tracking error
 beyond `RUNAWAY_ERROR`, a failed physics step: checked first); ``singularity`` (|theta| within
@@ -64,6 +65,40 @@ RUNAWAY_ERROR = 100.0
 SATURATION_EVENTS_MAX = 200
 #: Control steps per block of reference and noise samples (and between progress calls).
 BLOCK = 1000
+
+def hook_step(i: int, every: float) -> int:
+    """The control step of the i-th hook call (i = 0, 1, ...) for a hook every ``every`` >= 1
+    steps: round(i every), halves rounded up, so an integer ``every`` gives its multiples
+    and a fraction spreads the calls evenly (30 frames/s at 1 kHz: ``every`` = 1000/30,
+    steps 0, 33, 67, 100, ...)."""
+    return int(math.floor(i * every + 0.5))
+
+
+def hook_calls(steps: int, every: float) -> int:
+    """Hook calls of a completed flight of ``steps`` control steps: the i >= 0 with
+    `hook_step` (i, every) <= steps (one before each of those steps, the first at k = 0)."""
+    i = int(math.floor((steps + 0.5) / every))
+    while i > 0 and hook_step(i, every) > steps:
+        i -= 1
+    while hook_step(i + 1, every) <= steps:
+        i += 1
+    return i + 1
+
+
+def _next_hook(k: int, every: float) -> int:
+    """The first hook step > k."""
+    i = int(math.floor((k + 0.5) / every))
+    while i > 0 and hook_step(i - 1, every) > k:
+        i -= 1
+    while hook_step(i, every) <= k:
+        i += 1
+    return hook_step(i, every)
+
+
+def _is_hook_step(k: int, every: float) -> bool:
+    """Whether a hook call falls on step k."""
+    return k == 0 or _next_hook(k - 1, every) == k
+
 
 def _first_step(t: float, dt: float) -> int:
     """Index of the first control step with k dt >= t."""
@@ -187,7 +222,7 @@ class _Timeline:
     """The steps at which something happens outside the loop (module docstring), in order."""
 
     def __init__(self, faults: FaultSchedule, dt: float, n: int, size: int,
-                 excitation: bool, hook_every: int | None) -> None:
+                 excitation: bool, hook_every: float | None) -> None:
         self.n, self.size = n, size
         self.excitation, self.hook_every = excitation, hook_every
         self.actions: list[tuple[int, int, int, Any]] = []
@@ -212,7 +247,7 @@ class _Timeline:
             candidates.append((k - 1) // EXCITATION_EVERY * EXCITATION_EVERY + 1
                               + EXCITATION_EVERY if k >= 1 else 1)
         if self.hook_every:
-            candidates.append((k // self.hook_every + 1) * self.hook_every)
+            candidates.append(_next_hook(k, self.hook_every))
         return min(c for c in candidates if c > k)
 
     def due(self, k: int) -> list[tuple[int, Any]]:
@@ -238,7 +273,7 @@ def simulate(
     log_window: float | None = None,
     compiled: bool = True,
     hook: Callable[[Any, int], None] | None = None,
-    hook_every: int = 1,
+    hook_every: float = 1,
 ) -> FlightLog:
     """Fly ``controller`` on ``plant`` for ``duration`` s along ``reference``.
 
@@ -269,9 +304,12 @@ def simulate(
             (default); False runs the same compiled loop one step at a time (the same flight,
             slower: for checks).
         hook: called as ``hook(plant, k)`` before control step k for every k that is a
-            multiple of ``hook_every`` (a renderer, a live plot, a logger of your own); the
+            `hook_step` (i, hook_every), i = 0, 1, ... (a renderer, a live plot, a logger of
+            your own); the
             plant is at step k's state. It must not change the plant.
-        hook_every: steps between hook calls, an integer >= 1.
+        hook_every: steps between hook calls, a number >= 1: an integer calls the hook at
+            its multiples; a fraction spreads the calls evenly (1000/30 for 30 frames per
+            simulated second at 1 kHz).
 
     Returns:
         A `FlightLog` whose status says how the run ended (module docstring).
@@ -314,9 +352,11 @@ def simulate(
                         f"time), got {reference!r}")
     if hook is not None and not callable(hook):
         raise TypeError(f"hook must be callable as hook(plant, k), got {hook!r}")
-    if isinstance(hook_every, bool) or not isinstance(hook_every, (int, np.integer)) \
-            or hook_every < 1:
-        raise ValueError(f"hook_every must be an integer >= 1, got {hook_every!r}")
+    if isinstance(hook_every, bool) or not isinstance(hook_every, (int, float, np.integer,
+                                                                   np.floating)) \
+            or not math.isfinite(hook_every) or hook_every < 1:
+        raise ValueError(f"hook_every must be a number of steps >= 1, got {hook_every!r}")
+    hook_every = int(hook_every) if float(hook_every).is_integer() else float(hook_every)
     faults = faults if faults is not None else FaultSchedule()
     faults.check(plant, allocator, duration)
 
@@ -445,7 +485,7 @@ def simulate(
             sample_excitation(k - 1)
         if progress is not None and k > 0 and k % 1000 == 0:
             progress(k)
-        if hook is not None and k % hook_every == 0:
+        if hook is not None and _is_hook_step(k, hook_every):
             hook(plant, k)
 
     status, message = "completed", ""
