@@ -245,6 +245,7 @@ def bench_breakdown(duration: float, repeats: int = 3) -> None:
 
     from tiltquad import frames
     from tiltquad.allocation import Allocator
+    from tiltquad.allocation.qp import Qp
     from tiltquad.control.kernels import update
     from tiltquad.plants import MujocoPlant
     from tiltquad.plants.kernels import advance
@@ -262,8 +263,8 @@ def bench_breakdown(duration: float, repeats: int = 3) -> None:
 
     print(f"== per control step, the {duration:g} s MuJoCo flights (median of {repeats}) ==")
     for name in ("aftnc", "anc"):
-        rows = {k: [] for k in ("flight", "controller", "qp", "physics", "mj_step")}
-        qp_calls = 0
+        rows = {k: [] for k in ("flight", "controller", "qp", "daqp", "physics", "mj_step")}
+        qp_calls = solves = 0
         for _ in range(repeats):
             plant = MujocoPlant()
             allocator = Allocator(plant.model)
@@ -279,12 +280,32 @@ def bench_breakdown(duration: float, repeats: int = 3) -> None:
                     _spent[1] += 1
 
             allocator.allocate = timed
-            log = simulate(plant, make_controller(name, plant.params), duration,
-                           allocator=allocator)
+            solver = [0.0, 0]  # DAQP's update and solve calls (Qp.solve, Qp.solve_all)
+            originals = {m: getattr(Qp, m) for m in ("solve", "solve_all")}
+
+            def solver_timed(method, _solver=solver):
+                def call(*args, **kw):
+                    t0 = time.perf_counter()
+                    try:
+                        return method(*args, **kw)
+                    finally:
+                        _solver[0] += time.perf_counter() - t0
+                        _solver[1] += 1
+                return call
+
+            for m, method in originals.items():
+                setattr(Qp, m, solver_timed(method))
+            try:
+                log = simulate(plant, make_controller(name, plant.params), duration,
+                               allocator=allocator)
+            finally:
+                for m, method in originals.items():
+                    setattr(Qp, m, method)
             n = log.t.size
             rows["flight"].append(log.wall_s / n)
             rows["qp"].append(spent[0] / n)
-            qp_calls = spent[1]
+            rows["daqp"].append(solver[0] / n)
+            qp_calls, solves = spent[1], solver[1]
 
             ctrl = make_controller(name, plant.params)
             ctrl.reset()
@@ -313,7 +334,9 @@ def bench_breakdown(duration: float, repeats: int = 3) -> None:
         rest = us["flight"] - us["controller"] - us["qp"] - us["physics"]
         print(f"{name.upper():6s} flight {us['flight']:6.1f} us = controller "
               f"{us['controller']:5.1f} + QP allocations {us['qp']:5.1f} ({qp_calls} calls, "
-              f"{us['qp'] * n / max(qp_calls, 1):.0f} us each) + physics {us['physics']:5.1f} "
+              f"{us['qp'] * n / max(qp_calls, 1):.0f} us each, of which DAQP "
+              f"{us['daqp'] * n / max(qp_calls, 1):.0f} us in {solves} solves) + physics "
+              f"{us['physics']:5.1f} "
               f"(bare mj_step, no contact detection, {us['mj_step']:.1f}) + the rest "
               f"{rest:5.1f}")
 
