@@ -21,7 +21,8 @@ from tiltquad.uncertainty import Uncertainty
 TIMING = ("wall_s", "realtime_factor")
 
 FULL = RunConfig(
-    plant="mujoco", variant="ideal", integrator="implicitfast", controller="anc", reference="figure8", duration=3.5,
+    plant="mujoco", variant="ideal", integrator="implicitfast", controller="anc",
+    reference="figure8", duration=3.5,
     dt=0.002, seed=7, xi0=(0.1, -0.2, 0.3), eta0=(0.05, 0.0, -0.1), inertia_scale=0.5,
     rot_damping_scale=2.0, trans_damping_scale=0.0, sensor_noise=(0.001, 0.002, 0.003, 0.004),
     gusts=("3,0,0@1-2",), faults=("fail-rotor 2@1.5", "stuck-servo push3@2"),
