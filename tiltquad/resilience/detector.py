@@ -1,6 +1,6 @@
 """The fault detector: a stage of the flight loop after the physics that finds a rotor which
 lost its thrust without the flight being told, from what the vehicle does, and names it
-(docs/reliability.md, "Detecting a failure nobody announced"). The paper has no faults; the
+(docs/reliability.md, "Rotor failures"). The paper has no faults; the
 rigid-body equations inverted here are eq. (3)'s, with the nominal mass and inertia.
 
 After each control step (`detect`, compiled):
@@ -66,6 +66,8 @@ DETECTOR_STATE = np.dtype([
     ("reported", "i8"),                          # rotor + 1 reported degraded (0: none)
     ("fraction", "f8"),                          # its estimated thrust fraction
     ("residual", "f8"),                          # |r|_W of the last step, N
+    ("steps", "i8"),                             # steps run (the control step k + 1)
+    ("reported_step", "i8"),                     # the step of the degradation report
 ])
 
 
@@ -176,6 +178,7 @@ def detector_step(dk, pk):
         else:
             dk.residual[c] += a * (raw[c] - dk.residual[c])
     st.started = 1
+    st.steps += 1
     inv_l2 = 1.0 / (p.arm * p.arm)
     rr = 0.0
     for c in range(6):
@@ -221,6 +224,7 @@ def detector_step(dk, pk):
     if st.reported == 0 and st.dcount >= p.persist_degraded:
         st.reported = st.dcandidate + 1
         st.fraction = 1.0 - dk.estimate[st.dcandidate]
+        st.reported_step = st.steps - 1
     if st.count >= p.persist:
         st.detected = st.candidate + 1
         st.count = 0
@@ -300,6 +304,14 @@ class Detector:
     def known(self, rotor: int) -> None:
         """Rotor ``rotor`` (0-based) is known failed: not a candidate any more."""
         self.kernel.known[rotor] = 1.0
+
+    def degradation(self, dt: float) -> tuple[float, int, float] | None:
+        """The partial loss the detector reported (step 4 of the module docstring): (t, rotor
+        0-based, estimated thrust fraction), or None."""
+        st = self.kernel.state[0]
+        if int(st["reported"]) == 0:
+            return None
+        return (int(st["reported_step"]) + 1) * dt, int(st["reported"]) - 1, float(st["fraction"])
 
     def take_detection(self) -> int | None:
         """The rotor (0-based) the detector declared lost at the step that stopped the loop,

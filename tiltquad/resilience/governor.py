@@ -1,7 +1,7 @@
 """The reference governor: a stage of the flight loop between the reference and the controller
 that moves the attitude reference toward what the vehicle can fly when the demanded wrench
 leaves the attainable set, and back to the mission reference when the mission is attainable
-again (docs/reliability.md, "The reference governor"). The paper has no such stage; the
+again (docs/reliability.md, "Rotor failures"). The paper has no such stage; the
 reference it governs is the one the controllers of eqs. (19) and (42) track.
 
 Per control step k (`govern`, compiled), from the mission reference row (eta_d, xi_d and their

@@ -629,8 +629,14 @@ def simulate(
         for f in rotor_faults if f.t <= t_stop]
     log.extra["detections"] = detections
     log.extra["floor_z"] = floor_z
+    if det is not None and (partial := det.degradation(dt)) is not None:
+        t_p, rotor, fraction = partial
+        log.events.append((t_p, "WARN", f"detector: rotor {rotor + 1} gives about "
+                           f"{fraction:.2f} of its expected thrust (a partial loss, left to the "
+                           "controller's adaptation)"))
     if gov is not None:
         log.events.extend(gov.events(dt))
+    if det is not None or gov is not None:
         log.events.sort(key=lambda e: e[0])
     if samples:
         exc = np.array(samples)
