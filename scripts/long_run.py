@@ -11,9 +11,8 @@ the ring buffer it is flat once the buffer is allocated, whatever the duration. 
 run ``--full-log-reference S`` keeps every row (no window) for comparison: its log grows by
 about 0.65 kB per step (0.65 MB per simulated second).
 
-The reference: hover at the origin and track a slow circle, xi_d = (0.5 (cos 0.5t - 1),
-0.5 sin 0.5t, 0.2 (cos 0.25t - 1)) m, and a gentle attitude, eta_d = (0.1 (cos 0.3t - 1),
-0.1 sin 0.3t, 0.3 sin 0.1t) rad: it starts at the initial state (no start transient).
+The reference: ``hover-track`` (`tiltquad.references.HOVER_AND_TRACK`): hover at the origin and
+track a slow circle with a gentle attitude, starting at the initial state (no start transient).
 """
 
 from __future__ import annotations
@@ -28,19 +27,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-HOVER_AND_TRACK = {
-    "position": dict(amplitude=(0.5, 0.5, 0.2), omega=(0.5, 0.5, 0.25),
-                     phase=(0.0, -math.pi / 2, 0.0), offset=(-0.5, 0.0, -0.2)),
-    "attitude": dict(amplitude=(0.1, 0.1, 0.3), omega=(0.3, 0.3, 0.1),
-                     phase=(0.0, -math.pi / 2, -math.pi / 2), offset=(-0.1, 0.0, 0.0)),
-}
-
 
 def hover_and_track():
-    """The hover-and-track reference of the module docstring (`tiltquad.trajectories`)."""
-    from tiltquad.references import Combined, Cosine
+    """The hover-and-track reference (`tiltquad.references.HOVER_AND_TRACK`, ``tiltquad fly
+    --reference hover-track``)."""
+    from tiltquad.references import HOVER_AND_TRACK
 
-    return Combined(Cosine(**HOVER_AND_TRACK["attitude"]), Cosine(**HOVER_AND_TRACK["position"]))
+    return HOVER_AND_TRACK
 
 
 def _rss_mb() -> float:

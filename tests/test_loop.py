@@ -284,3 +284,19 @@ def test_the_example_controller_runs_as_a_script(tmp_path):
     verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
                             text=True)
     assert verify.returncode == 0, verify.stderr
+
+
+def test_the_hover_and_track_reference_is_its_closed_form():
+    from tiltquad.references import reference_from_name
+
+    t = np.array([0.0, 1.7, 12.3])
+    sample = reference_from_name("hover-track")(t)
+    xi = np.stack([0.5 * (np.cos(0.5 * t) - 1), 0.5 * np.sin(0.5 * t),
+                   0.2 * (np.cos(0.25 * t) - 1)], axis=-1)
+    eta = np.stack([0.1 * (np.cos(0.3 * t) - 1), 0.1 * np.sin(0.3 * t), 0.3 * np.sin(0.1 * t)],
+                   axis=-1)
+    np.testing.assert_allclose(sample.position.pos, xi, atol=1e-15)
+    np.testing.assert_allclose(sample.attitude.pos, eta, atol=1e-15)
+    # It starts at the initial pose: no start transient.
+    np.testing.assert_allclose(sample.position.pos[0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(sample.attitude.pos[0], 0.0, atol=1e-15)

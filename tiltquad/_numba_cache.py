@@ -42,7 +42,10 @@ KERNEL_MODULES = {
     "control/_fused.py": _CONTROL,
     "plants/kernels.py": _PLANTS,
     "sim/actuation.py": _CONTROL + _PLANTS + ("allocation/pinv.py", "sim/actuation.py"),
+    "resilience/detector.py": ("frames.py",),
+    "resilience/governor.py": ("_native.py",),
     "sim/loop.py": _CONTROL + _PLANTS + ("allocation/pinv.py", "sim/actuation.py",
+                                         "resilience/detector.py", "resilience/governor.py",
                                          "sim/loop.py"),
 }
 #: Modules whose constants the kernels read (frozen into the compiled code).

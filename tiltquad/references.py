@@ -431,10 +431,20 @@ class CsvReference:
         return f"CsvReference({self.path!r})"
 
 
+#: Hover at the origin and track a slow circle with a gentle attitude, starting at the initial
+#: pose (no start transient; 0.25 m/s along y): xi_d = (0.5 (cos 0.5t - 1), 0.5 sin 0.5t,
+#: 0.2 (cos 0.25t - 1)) m, eta_d = (0.1 (cos 0.3t - 1), 0.1 sin 0.3t, 0.3 sin 0.1t) rad.
+HOVER_AND_TRACK = Combined(
+    Cosine(amplitude=(0.1, 0.1, 0.3), omega=(0.3, 0.3, 0.1),
+           phase=(0.0, -math.pi / 2, -math.pi / 2), offset=(-0.1, 0.0, 0.0)),
+    Cosine(amplitude=(0.5, 0.5, 0.2), omega=(0.5, 0.5, 0.25),
+           phase=(0.0, -math.pi / 2, 0.0), offset=(-0.5, 0.0, -0.2)))
+
 #: The references of ``tiltquad fly --reference NAME`` (a path ending in .csv reads a file).
 REFERENCES: dict[str, Reference] = {
     "paper": PAPER_REFERENCE,
     "hover": Hover(),
+    "hover-track": HOVER_AND_TRACK,
     "figure8": Figure8(),
     "yaw-spin": YawSpin(),
 }

@@ -15,19 +15,24 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-#: The kinds of flight, heaviest first: (name, plant, controller, with an allocator).
+#: The kinds of flight, heaviest first: (name, plant, controller, with an allocator, resilience
+#: stages: "" none, "governor" (a known rotor failure), "governor+detector" (a silent one)).
 KINDS = (
-    ("aftnc-mujoco", "mujoco", "aftnc", True),
-    ("aftnc-paper", "paper", "aftnc", False),
-    ("anc-mujoco", "mujoco", "anc", True),
-    ("python-mujoco", "mujoco", "python", True),
-    ("anc-paper", "paper", "anc", False),
-    ("python-paper", "paper", "python", False),
-    ("anc-mujoco-wrench", "mujoco", "anc", False),
-    ("aftnc-mujoco-wrench", "mujoco", "aftnc", False),
+    ("aftnc-mujoco", "mujoco", "aftnc", True, ""),
+    ("aftnc-paper", "paper", "aftnc", False, ""),
+    ("anc-mujoco", "mujoco", "anc", True, ""),
+    ("python-mujoco", "mujoco", "python", True, ""),
+    ("anc-paper", "paper", "anc", False, ""),
+    ("python-paper", "paper", "python", False, ""),
+    ("anc-mujoco-wrench", "mujoco", "anc", False, ""),
+    ("aftnc-mujoco-wrench", "mujoco", "aftnc", False, ""),
+    ("aftnc-mujoco-governed", "mujoco", "aftnc", True, "governor"),
+    ("anc-mujoco-governed", "mujoco", "anc", True, "governor"),
+    ("aftnc-mujoco-detected", "mujoco", "aftnc", True, "governor+detector"),
+    ("anc-mujoco-detected", "mujoco", "anc", True, "governor+detector"),
 )
 #: Kinds that reuse most of an earlier kind's kernels: flown last, once those are cached.
-LATE = ("aftnc-mujoco-wrench",)
+LATE = ("aftnc-mujoco-wrench", "aftnc-mujoco-governed", "aftnc-mujoco-detected")
 
 
 class _Hold:
@@ -56,7 +61,7 @@ def fly_kind(name: str) -> float:
     kinds = {k[0]: k for k in KINDS}
     if name not in kinds:
         raise ValueError(f"unknown kind {name!r}; choose from {', '.join(kinds)}")
-    _, plant_name, controller, allocated = kinds[name]
+    _, plant_name, controller, allocated, stages = kinds[name]
     start = time.perf_counter()
     from .control import make_controller
     from .sim import simulate
@@ -74,7 +79,16 @@ def fly_kind(name: str) -> float:
         plant, allocator = PaperPlant(vehicle_params(load_model())), None
     ctrl = (_Hold(plant.params, plant.dt) if controller == "python"
             else make_controller(controller, plant.params, dt=plant.dt))
-    simulate(plant, ctrl, 3 * plant.dt, allocator=allocator)
+    if stages:  # a rotor failure at the first step: the loop with the governor (and detector)
+        from .faults import FaultSchedule, RotorFailure
+        from .resilience import DetectorSettings, GovernorSettings
+
+        silent = "detector" in stages
+        simulate(plant, ctrl, 3 * plant.dt, allocator=allocator,
+                 faults=FaultSchedule((RotorFailure(1, 0.0, silent=silent),)),
+                 governor=GovernorSettings(), detector=DetectorSettings() if silent else None)
+    else:
+        simulate(plant, ctrl, 3 * plant.dt, allocator=allocator)
     return time.perf_counter() - start
 
 
@@ -84,8 +98,9 @@ def _fly_kinds(names: list[str]) -> dict[str, float]:
 
 def partition(names: list[str], jobs: int) -> list[list[str]]:
     """The kinds ``names`` split over ``jobs`` processes: the AFTNC kinds together (they share
-    the controller's kernels, the largest to compile), the others round-robin over the other
-    processes, then the `LATE` kinds at the end of the last (with one process, everything)."""
+    the controller's kernels, the largest to compile) followed by the `LATE` kinds (AFTNC
+    loops that reuse those kernels), the others round-robin over the other processes (with
+    one process, everything)."""
     if jobs <= 1:
         return [list(names)]
     first = [n for n in names if n.startswith("aftnc") and n not in LATE]
@@ -93,7 +108,8 @@ def partition(names: list[str], jobs: int) -> list[list[str]]:
     buckets: list[list[str]] = [first] + [[] for _ in range(jobs - 1)]
     for i, name in enumerate(rest):
         buckets[1 + i % (jobs - 1)].append(name)
-    buckets[-1].extend(n for n in names if n in LATE)
+    # The late kinds after the AFTNC kinds whose kernels they reuse, balancing the others.
+    buckets[0].extend(n for n in names if n in LATE)
     return [b for b in buckets if b]
 
 

@@ -266,8 +266,21 @@ def _run_ray(items: list[_Item], jobs: int | None, address: str | None,
 
 
 def _kinds(campaign: Campaign) -> list[str]:
-    """The kinds of flight (`tiltquad.warmup.KINDS`) of the campaign's runs."""
-    return sorted({f"{r.controller}-{r.plant}" for r in campaign.runs})
+    """The kinds of flight (`tiltquad.warmup.KINDS`) of the campaign's runs: controller and
+    plant, and on the MuJoCo plant the resilience stages its rotor faults turn on."""
+    from ..config import rotor_fault_defaults
+    from ..warmup import KINDS
+
+    known = {k[0] for k in KINDS}
+    kinds = set()
+    for r in campaign.runs:
+        kind = f"{r.controller}-{r.plant}"
+        if r.plant == "mujoco":
+            governor, detector = rotor_fault_defaults(r, r.fault_schedule())
+            if governor:
+                kind += "-detected" if detector else "-governed"
+        kinds.add(kind if kind in known else f"{r.controller}-{r.plant}")
+    return sorted(kinds)
 
 
 def check_runs(campaign: Campaign) -> None:

@@ -168,9 +168,9 @@ def _add_flight_options(p: argparse.ArgumentParser, *, controller: bool,
         add("--controller", default="aftnc", choices=CONTROLLERS)
     add("--reference", type=reference_name, default="paper",
         metavar="|".join(REFERENCE_NAMES) + "|FILE.csv",
-        help="what to fly: the paper's 6-DOF scenario (default), a hover, a figure-eight, a "
-             "yaw spin at 0.5 rad/s, or timed poses from a CSV file (header "
-             "t,x,y,z,phi,theta,psi)")
+        help="what to fly: the paper's 6-DOF scenario (default), a hover, a hover tracking a "
+             "slow circle, a figure-eight, a yaw spin at 0.5 rad/s, or timed poses from a CSV "
+             "file (header t,x,y,z,phi,theta,psi)")
     add("--variant", choices=VARIANT_NAMES, default=None,
         help="MuJoCo plant: the realistic vehicle (default: servos with speed and torque "
              "limits, spinning propellers) or the ideal one (massless tilt groups, ideal "

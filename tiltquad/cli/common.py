@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 PLANTS = ("mujoco", "paper")
 #: ``--reference`` names (`tiltquad.references.REFERENCES`; a path ending in .csv reads a file).
-REFERENCE_NAMES = ("paper", "hover", "figure8", "yaw-spin")
+REFERENCE_NAMES = ("paper", "hover", "hover-track", "figure8", "yaw-spin")
 #: ``--variant`` names (`tiltquad.model.VARIANTS`).
 VARIANT_NAMES = ("realistic", "ideal")
 #: ``--integrator`` names (`tiltquad.model.INTEGRATORS`; kept here so ``--help`` needs no MuJoCo).
