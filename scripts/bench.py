@@ -575,16 +575,26 @@ def bench_cli(repeats: int = 3, command: list[str] | None = None) -> None:
         fly = command + ["fly", "--controller", "anc", "--duration", "20", "--rrd", str(rrd),
                          "--metrics", str(metrics)]
         run(fly)  # warm-up: numba's caches (compiles the kernels on a machine's first run)
-        whole, flight, bare, rest = [], [], [], []
+        # numba's one-time start-up at the first compiled call of a process (it loads its
+        # numpy support and checks for BLAS by importing scipy.linalg), through one cached
+        # kernel of the package
+        first_call = ("import mujoco, numba, rerun, numpy; from tiltquad import frames; "
+                      "frames.euler_to_quat(numpy.zeros(3))")
+        whole, flight, bare, init, rest, rest_init = [], [], [], [], [], []
         for _ in range(repeats):
             whole.append(run(fly))
             flight.append(json.loads(metrics.read_text())["wall_s"])
             bare.append(run([sys.executable, "-c", "import mujoco, numba, rerun"]))
+            init.append(run([sys.executable, "-c", first_call]))
             rest.append(whole[-1] - flight[-1] - bare[-1])
+            rest_init.append(whole[-1] - flight[-1] - init[-1])
     print(f"tiltquad fly --controller anc --duration 20 --rrd --metrics: whole process "
           f"{statistics.median(whole):5.2f} s, its wall_s {statistics.median(flight):5.2f} s, "
           f"bare import of mujoco, numba, rerun {statistics.median(bare):5.2f} s; the rest "
           f"(whole - wall_s - bare, per run) {statistics.median(rest):5.2f} s")
+    print(f"  the same with numba's start-up at its first compiled call counted as the "
+          f"library's ({statistics.median(init):5.2f} s for the imports and one cached "
+          f"kernel): the rest {statistics.median(rest_init):5.2f} s")
 
 
 def main() -> None:
