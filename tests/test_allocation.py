@@ -704,6 +704,43 @@ def test_ball_polytope_is_inside_the_ball() -> None:
     assert ball_polytope(61)[1] > 0.975
 
 
+def test_polytope_vertices_are_qhulls() -> None:
+    """The vertex enumeration of the QP sets against qhull's (scipy's HalfspaceIntersection):
+    the thrust-ball polytopes and each rotor's QP set (tilt faces, the polytope, T_min) have
+    the same vertices to round-off of their scale."""
+    from scipy.spatial import HalfspaceIntersection
+
+    from tiltquad.allocation.polytope import halfspace_vertices, rotor_vertices
+
+    def distance(a: np.ndarray, b: np.ndarray) -> float:  # Hausdorff, max norm
+        d = np.abs(a[:, None, :] - b[None, :, :]).max(axis=2)
+        return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
+
+    for facets in (19, 37, 61, 87):
+        normals, rho = ball_polytope(facets)
+        hs = np.vstack([np.hstack([normals, -np.ones((facets, 1))]), [0.0, 0.0, -1.0, 0.0]])
+        ours = halfspace_vertices(hs)
+        qhull = HalfspaceIntersection(hs, np.array([0.0, 0.0, 0.3])).intersections
+        assert distance(ours, qhull) <= 1e-12
+        # Each vertex once: no two closer than the polytope's shortest edge can be.
+        gaps = np.abs(ours[:, None, :] - ours[None, :, :]).max(axis=2) + np.eye(len(ours))
+        assert gaps.min() > 1e-6
+        assert rho == pytest.approx(1.0 / np.linalg.norm(qhull, axis=1).max(), rel=1e-12)
+    # Rotor QP sets: tilt half-spaces g . f <= 0 (random, each holding the vertical), the
+    # polytope at T_max = 20 N and f_z >= T_min.
+    normals, rho = ball_polytope(61)
+    rng = np.random.default_rng(7)
+    for _ in range(6):
+        faces = rng.normal(size=(4, 3))
+        faces[:, 2] = -np.abs(faces[:, 2]) - 0.2
+        faces /= np.linalg.norm(faces, axis=1, keepdims=True)
+        ours = rotor_vertices(faces, normals, rho, 20.0, 0.4)
+        hs = np.array([[*g, 0.0] for g in faces] + [[*g, -rho * 20.0] for g in normals]
+                      + [[0.0, 0.0, -1.0, 0.4]])
+        qhull = HalfspaceIntersection(hs, np.array([0.0, 0.0, 0.5 * (0.4 + rho * 20.0)]))
+        assert distance(ours, qhull.intersections) <= 1e-9 * 20.0
+
+
 # --------------------------------------------------------------------------------------------
 # Trajectories and the CLI helpers
 

@@ -1,7 +1,7 @@
 """The `tiltquad` command imports only what a command uses: the parser (help, usage errors)
 needs no numba, MuJoCo, Rerun or matplotlib; a flight no Rerun or matplotlib unless it writes
 a recording or figures; reading a recording no numba, MuJoCo or matplotlib; nothing imports
-scipy.stats. Each case runs in a fresh interpreter and reads its sys.modules."""
+scipy.stats or scipy.spatial. Each case runs in a fresh interpreter and reads its sys.modules."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-HEAVY = ("numba", "mujoco", "rerun", "matplotlib", "scipy.stats")
+HEAVY = ("numba", "mujoco", "rerun", "matplotlib", "scipy.stats", "scipy.spatial")
 
 
 def _run(argv: list[str]) -> dict:
@@ -61,7 +61,8 @@ def test_flight_without_a_recording_imports_neither_rerun_nor_matplotlib(plant, 
     r = _run(["fly", "--plant", plant, "--duration", "0.05", "--metrics", str(metrics)])
     assert r["code"] == 0, r["err"]
     assert json.loads(metrics.read_text())["status"] == "completed"
-    assert not {"rerun", "matplotlib", "scipy.stats"} & set(r["loaded"]), r["loaded"]
+    assert not {"rerun", "matplotlib", "scipy.stats", "scipy.spatial"} & set(r["loaded"]), \
+        r["loaded"]
 
 
 def test_recording_imports_rerun_and_reading_it_back_no_flight_library(tmp_path):

@@ -16,6 +16,10 @@ support function in a direction d is separable (`support_in_directions`,
 
 M_i rotor i's block of a linear map (A_tau for torques, A for wrenches, the arm rotation R_i
 for body-frame forces). A demand with d . w > h(d) for some d is out of the QPs' reach.
+
+The vertices of a set of half-spaces are enumerated directly (`halfspace_vertices`: every
+three planes that meet in one point inside all the others); the sets here have at most a
+hundred planes, so this takes milliseconds and needs no convex-hull library.
 """
 
 from __future__ import annotations
@@ -23,7 +27,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import HalfspaceIntersection
 
 # Polytope designs inside the thrust ball: rings of facet normals over the upper hemisphere,
 # (normals per ring, polar angle of each ring in deg; the first ring is the top facet). Polar
@@ -35,6 +38,53 @@ BALL_DESIGNS: dict[int, tuple[tuple[int, ...], tuple[float, ...]]] = {
     61: ((1, 6, 12, 18, 24), (0.0, 22.172, 38.878, 58.736, 79.664)),
     87: ((1, 6, 12, 18, 23, 27), (0.0, 17.447, 32.506, 49.084, 64.743, 81.507)),
 }
+
+
+def halfspace_vertices(halfspaces: np.ndarray) -> np.ndarray:
+    """The vertices of the bounded polytope {x : A x + b <= 0} in 3-D, halfspaces = [A | b]
+    (H, 4) (the convention of scipy's HalfspaceIntersection), each once, in no particular
+    order: shape (V, 3).
+
+    Every vertex ends an edge, and every edge lies on the line where two planes meet: for each
+    pair of planes with independent normals, the line p0 + t d is clipped by all the other
+    half-spaces, and the ends of a non-empty piece are vertices. Points within 1e-9 of the
+    problem's scale are one vertex (where more than three planes meet, the pairs give it to
+    round-off)."""
+    hs = np.asarray(halfspaces, dtype=float)
+    a, b = hs[:, :3], hs[:, 3]
+    h = hs.shape[0]
+    scale = 1.0 + float(np.abs(b).max())
+    tol = 1e-9 * scale
+    i, j = np.triu_indices(h, 1)
+    d = np.cross(a[i], a[j])
+    size = np.linalg.norm(d, axis=1)
+    keep = size > 1e-9 * np.linalg.norm(a[i], axis=1) * np.linalg.norm(a[j], axis=1)
+    i, j, d = i[keep], j[keep], d[keep] / size[keep, None]
+    # p0: on both planes, nearest the origin along d (d . p0 = 0).
+    m = np.stack([a[i], a[j], d], axis=1)
+    rhs = np.stack([-b[i], -b[j], np.zeros(i.size)], axis=1)
+    p0 = np.linalg.solve(m, rhs[..., None])[..., 0]
+    nd = d @ a.T  # (pairs, H): n_k . d
+    r = -(b[None, :] + p0 @ a.T)  # n_k . (p0 + t d) + b_k <= 0  <=>  t n_k . d <= r_k
+    own = np.zeros_like(nd, dtype=bool)
+    own[np.arange(i.size), i] = own[np.arange(i.size), j] = True
+    along = np.abs(nd) > 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = r / nd
+    hi = np.where(along & (nd > 0) & ~own, t, np.inf).min(axis=1)
+    lo = np.where(along & (nd < 0) & ~own, t, -np.inf).max(axis=1)
+    parallel_ok = np.where(~along & ~own, r >= -tol, True).all(axis=1)
+    ok = parallel_ok & np.isfinite(lo) & np.isfinite(hi) & (lo <= hi + tol)
+    ends = np.concatenate([p0[ok] + lo[ok, None] * d[ok], p0[ok] + hi[ok, None] * d[ok]])
+    if ends.shape[0] == 0:
+        raise ValueError("the half-spaces bound no polytope with vertices")
+    # One point per cell of a tol grid first (cheap), then merge what straddles cells.
+    _, first = np.unique(np.round(ends / tol), axis=0, return_index=True)
+    kept = [ends[k] for k in np.sort(first)][:1]
+    for q in ends[np.sort(first)][1:]:
+        if np.abs(np.array(kept) - q).max(axis=1).min() > tol:
+            kept.append(q)
+    return np.array(kept)
 
 
 def ball_polytope(facets: int) -> tuple[np.ndarray, float]:
@@ -66,7 +116,7 @@ def ball_polytope(facets: int) -> tuple[np.ndarray, float]:
             )
     normals_arr = np.array(normals)
     halfspaces = np.vstack([np.hstack([normals_arr, -np.ones((facets, 1))]), [0.0, 0.0, -1.0, 0.0]])
-    vertices = HalfspaceIntersection(halfspaces, np.array([0.0, 0.0, 0.3])).intersections
+    vertices = halfspace_vertices(halfspaces)
     rho = 1.0 / float(np.linalg.norm(vertices, axis=1).max())
     return normals_arr, rho
 
@@ -89,9 +139,7 @@ def rotor_vertices(
     halfspaces = [[*g, 0.0] for g in face_normals]
     halfspaces += [[*g, -ball_ratio * tmax] for g in ball_normals]
     halfspaces.append([0.0, 0.0, -1.0, thrust_min])
-    height = 0.5 * (thrust_min + ball_ratio * tmax)
-    inside = np.array([0.0, 0.0, height])
-    return HalfspaceIntersection(np.array(halfspaces), inside).intersections
+    return halfspace_vertices(np.array(halfspaces))
 
 
 def sphere_directions(count: int) -> np.ndarray:
