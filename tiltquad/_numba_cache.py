@@ -42,11 +42,11 @@ KERNEL_MODULES = {
     "control/_fused.py": _CONTROL,
     "plants/kernels.py": _PLANTS,
     "sim/actuation.py": _CONTROL + _PLANTS + ("allocation/pinv.py", "sim/actuation.py"),
-    "resilience/detector.py": ("frames.py",),
-    "resilience/governor.py": ("_native.py",),
+    "resilience/detector.py": ("frames.py", "resilience/settings.py"),
+    "resilience/governor.py": ("_native.py", "resilience/settings.py"),
     "sim/loop.py": _CONTROL + _PLANTS + ("allocation/pinv.py", "sim/actuation.py",
                                          "resilience/detector.py", "resilience/governor.py",
-                                         "sim/loop.py"),
+                                         "resilience/settings.py", "sim/loop.py"),
 }
 #: Modules whose constants the kernels read (frozen into the compiled code).
 CONSTANT_MODULES = ("control/common.py",)

@@ -37,7 +37,7 @@ above (measured in docs/reliability.md).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -45,6 +45,7 @@ from numba import njit
 from numba.extending import overload
 
 from .. import frames
+from .settings import positive_fields
 
 #: Scalars of the detector (a structured array of one record).
 DETECTOR_PARAMS = np.dtype([
@@ -90,13 +91,7 @@ class DetectorSettings:
     persist_degraded: float = 0.5
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (
-                    math.isfinite(v) and v > 0):
-                raise ValueError(f"DetectorSettings.{f.name} must be a finite number > 0, "
-                                 f"got {v!r}")
-            object.__setattr__(self, f.name, float(v))
+        positive_fields(self)
         if not self.degraded < self.loss <= 1.0:
             raise ValueError(f"DetectorSettings needs 0 < degraded < loss <= 1, got degraded "
                              f"{self.degraded!r}, loss {self.loss!r}")

@@ -37,8 +37,7 @@ change is an event (`EVENTS`); the log's eta_d and xi_d are the governed referen
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -46,6 +45,7 @@ from numba import njit
 from numba.extending import overload
 
 from .._native import call_hook
+from .settings import positive_fields
 
 #: Event kinds of `GovernorKernel.events` (step, kind, value).
 ENGAGED, LEVEL, YAW_GIVEN_UP, RELEASING, MISSION, DESCENDING = 1, 2, 3, 4, 5, 6
@@ -118,14 +118,7 @@ class GovernorSettings:
     floor_clearance: float = 0.2
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            ok = (not isinstance(v, bool) and isinstance(v, (int, float, np.number))
-                  and math.isfinite(v) and (v >= 0 if f.name == "floor_clearance" else v > 0))
-            if not ok:
-                raise ValueError(f"GovernorSettings.{f.name} must be a finite number "
-                                 f"{'>= 0' if f.name == 'floor_clearance' else '> 0'}, got {v!r}")
-            object.__setattr__(self, f.name, float(v))
+        positive_fields(self, zero_ok=("floor_clearance",))
 
 
 class GovernorKernel(NamedTuple):
