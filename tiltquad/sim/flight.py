@@ -686,7 +686,7 @@ def _mission_probe(plant: Plant, allocator: Any, reference: Reference, settings:
     (`tiltquad.allocation.paper_reference_wrenches`, Tables 1-2 damping) is attainable with
     the rotors failed now at every `PROBE_SPACING` s of the next ``probe_horizon`` s (always
     True without an allocator)."""
-    if allocator is None or not hasattr(plant, "model"):
+    if allocator is None or not isinstance(plant, ActuatedPlant):
         return lambda k: True
     from ..allocation import paper_reference_wrenches
 
