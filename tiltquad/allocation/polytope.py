@@ -40,6 +40,12 @@ BALL_DESIGNS: dict[int, tuple[tuple[int, ...], tuple[float, ...]]] = {
 }
 
 
+#: Vertex sets already enumerated in this process, by their half-spaces' bytes (every
+#: allocator of a vehicle asks for the same few; campaigns build one per run). Read-only.
+_VERTICES: dict[bytes, np.ndarray] = {}
+_VERTICES_KEPT = 64
+
+
 def halfspace_vertices(halfspaces: np.ndarray) -> np.ndarray:
     """The vertices of the bounded polytope {x : A x + b <= 0} in 3-D, halfspaces = [A | b]
     (H, 4) (the convention of scipy's HalfspaceIntersection), each once, in no particular
@@ -50,7 +56,21 @@ def halfspace_vertices(halfspaces: np.ndarray) -> np.ndarray:
     half-spaces, and the ends of a non-empty piece are vertices. Points within 1e-9 of the
     problem's scale are one vertex (where more than three planes meet, the pairs give it to
     round-off)."""
-    hs = np.asarray(halfspaces, dtype=float)
+    hs = np.ascontiguousarray(halfspaces, dtype=float)
+    key = hs.tobytes() + bytes(str(hs.shape), "ascii")
+    known = _VERTICES.get(key)
+    if known is not None:
+        return known
+    vertices = _enumerate_vertices(hs)
+    vertices.setflags(write=False)
+    if len(_VERTICES) >= _VERTICES_KEPT:
+        _VERTICES.clear()
+    _VERTICES[key] = vertices
+    return vertices
+
+
+def _enumerate_vertices(hs: np.ndarray) -> np.ndarray:
+    """`halfspace_vertices` without the memo."""
     a, b = hs[:, :3], hs[:, 3]
     h = hs.shape[0]
     scale = 1.0 + float(np.abs(b).max())
