@@ -279,7 +279,11 @@ def summary_figure(groups: list[dict[str, Any]], group_by: tuple[str, ...],
     axes[2].set_xticks(x, names, fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    # Fixed margins (room for three lines of group names below): tight_layout measures every
+    # text and would take most of the figure's time.
+    width = fig.get_figwidth()
+    fig.subplots_adjust(left=0.9 / width, right=1 - 0.25 / width, top=0.93, bottom=0.11,
+                        hspace=0.3)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
