@@ -23,17 +23,18 @@ The allocation is not in the paper; only `paper_reference_wrenches` implements a
 equation (eq. 3, inverted, with R1 of eq. 2).
 """
 
-from importlib import import_module
 from typing import Any, Protocol, runtime_checkable
+
+from .._lazy import lazy_attributes
 
 #: The public names and their modules, imported on first use: the compiled layer 1
 #: (`tiltquad.allocation.pinv`, which the flight loop uses) loads without MuJoCo and DAQP.
 _LAZY = {
-    "DEFAULT_TILT_MARGIN": "allocator", "Allocator": "allocator",
-    "WRENCH_COMPONENTS": "answer", "Allocation": "answer", "to_json": "answer",
-    "FastPath": "pinv", "ball_polytope": "polytope", "TrajectoryReport": "trajectory",
-    "check_trajectory": "trajectory", "format_report": "trajectory",
-    "paper_reference_wrenches": "trajectory",
+    "DEFAULT_TILT_MARGIN": ".allocator", "Allocator": ".allocator",
+    "WRENCH_COMPONENTS": ".answer", "Allocation": ".answer", "to_json": ".answer",
+    "FastPath": ".pinv", "ball_polytope": ".polytope", "TrajectoryReport": ".trajectory",
+    "check_trajectory": ".trajectory", "format_report": ".trajectory",
+    "paper_reference_wrenches": ".trajectory",
 }
 
 __all__ = sorted([*_LAZY, "Allocates", "HasFastPath"])
@@ -63,14 +64,4 @@ class HasFastPath(Protocol):
                               cmd: Any) -> Any: ...
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)

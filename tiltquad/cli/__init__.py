@@ -44,6 +44,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from .._lazy import lazy_attributes
 from ..control import CONTROLLERS
 from ..faults import (
     parse_gust,
@@ -113,14 +114,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name], __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)
 
 
 def _kept_text(parse):

@@ -8,33 +8,21 @@ The names are imported on first use: the gains and `CONTROLLERS` come without nu
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
-
+from .._lazy import lazy_attributes
 from .gains import RotationalGains, TranslationalGains
 
 CONTROLLERS = ("aftnc", "anc")
 
 _LAZY = {
-    "RotationalAFTNC": "aftnc", "TranslationalAFTNC": "aftnc", "RotationalANC": "anc",
-    "TranslationalANC": "anc", "ControlOutput": "common", "SubsystemOutput": "common",
-    "SixDofController": "sixdof", "EstimatingController": "sixdof",
-    "make_controller": "sixdof", "Controller": "protocol", "AcceptsApplied": "protocol",
-    "LogsSignals": "protocol", "CompiledController": "protocol",
-    "ReportsExcitation": "protocol",
+    "RotationalAFTNC": ".aftnc", "TranslationalAFTNC": ".aftnc", "RotationalANC": ".anc",
+    "TranslationalANC": ".anc", "ControlOutput": ".common", "SubsystemOutput": ".common",
+    "SixDofController": ".sixdof", "EstimatingController": ".sixdof",
+    "make_controller": ".sixdof", "Controller": ".protocol", "AcceptsApplied": ".protocol",
+    "LogsSignals": ".protocol", "CompiledController": ".protocol",
+    "ReportsExcitation": ".protocol",
 }
 
 __all__ = ["CONTROLLERS", "RotationalGains", "TranslationalGains", *sorted(_LAZY)]
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
+from .._lazy import lazy_attributes
 from ..state import State, VehicleParams
 from ..uncertainty import Uncertainty
 from .paper import PaperPlant, damping_force, damping_torque, true_f2, true_f13
@@ -93,11 +94,8 @@ class ActuatedPlant(Plant, Protocol):
         ...
 
 
-def __getattr__(name: str) -> Any:
-    # The MuJoCo plant imports mujoco: only when asked for, so that the paper plant and the
-    # controllers run without it.
-    if name in ("MujocoPlant", "ActuatorCommand", "NonFiniteCommandError", "PhysicsError"):
-        from . import mujoco as _mujoco
-
-        return getattr(_mujoco, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# The MuJoCo plant imports mujoco: only when asked for, so that the paper plant and the
+# controllers run without it.
+__getattr__, __dir__ = lazy_attributes(__name__, {
+    name: ".mujoco"
+    for name in ("MujocoPlant", "ActuatorCommand", "NonFiniteCommandError", "PhysicsError")})
