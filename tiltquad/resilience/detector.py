@@ -113,6 +113,17 @@ class DetectorKernel(NamedTuple):
     log: np.ndarray      # (N, 2) per log row: the best delta_i and |r|_W
 
 
+
+@njit(cache=True)
+def _persist(hit, best, candidate, count):
+    """(candidate, count) after one step: ``count`` steps in a row that ``best`` was the rotor
+    a test ``hit`` on (a new rotor starts at 1, a miss resets to 0)."""
+    if hit and best == candidate:
+        return candidate, count + 1
+    if hit:
+        return best, 1
+    return candidate, 0
+
 @njit(cache=True)
 def detector_step(dk, pk):
     """One detector step after the physics of a MuJoCo plant ``pk`` (module docstring).
@@ -202,20 +213,10 @@ def detector_step(dk, pk):
     # 4. Persistence.
     lost = (best >= 0 and best_delta >= p.loss and best_fit >= p.fit
             and st.residual >= p.min_residual)
-    if lost and best == st.candidate:
-        st.count += 1
-    elif lost:
-        st.candidate, st.count = best, 1
-    else:
-        st.count = 0
+    st.candidate, st.count = _persist(lost, best, st.candidate, st.count)
     degraded = (best >= 0 and p.degraded <= best_delta < p.loss and best_fit >= p.fit
                 and st.residual >= p.min_residual * p.degraded)
-    if degraded and best == st.dcandidate:
-        st.dcount += 1
-    elif degraded:
-        st.dcandidate, st.dcount = best, 1
-    else:
-        st.dcount = 0
+    st.dcandidate, st.dcount = _persist(degraded, best, st.dcandidate, st.dcount)
     if st.reported == 0 and st.dcount >= p.persist_degraded:
         st.reported = st.dcandidate + 1
         st.fraction = 1.0 - dk.estimate[st.dcandidate]
