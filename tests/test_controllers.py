@@ -1,6 +1,7 @@
 """AFTNC (Sect. 3.3-3.4) and ANC ((49), (50)): gains, first-step outputs, closed loop."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -182,3 +183,59 @@ def test_compiled_steps_match_a_numpy_transcription_of_the_paper(name, fast, ste
     assert worst < 1e-9, worst
     assert np.abs(out.rotational.estimate).max() > 1e-3  # the networks have learnt something
     assert truncations >= (5 if name == "aftnc" and fast else 0)
+
+
+def _finite_time_terms(sub):
+    """ft of (30) from the subsystem's chi and its step's e2 (numpy, the paper's formula)."""
+    g, p = sub.gains, 2.0 * sub.gains.beta - 1.0
+    e2 = sub.last_outputs[12:15]
+    chi = sub.chi
+    sig = lambda x: np.sign(x) * np.abs(x) ** p  # noqa: E731
+    return (-g.vec("k3") * e2 - g.vec("k5") * e2 * (chi @ chi) - g.vec("k4") * sig(e2)
+            - g.vec("k6") * e2 * (chi @ sig(chi)))
+
+
+def test_roll_pitch_anti_windup_acts_only_when_the_torque_is_cut():
+    """Told the demand itself was applied, AFTNC is the paper's law (to round-off); told only
+    half the roll/pitch torque got through, its next roll and pitch finite-time terms are
+    halved (yaw and everything else as the paper's), held so while cut, then released as
+    exp(-t / release_time)."""
+    from tiltquad.control._fused import CUT
+    from tiltquad.control.aftnc import AntiWindup
+    from tiltquad.state import Wrench
+
+    plant = PaperPlant(PARAMS)
+    a, b = make_controller("aftnc", PARAMS), make_controller("aftnc", PARAMS)
+    s = plant.state
+    for _ in range(30):
+        oa, ob = a.update(s, PAPER_REFERENCE), b.update(s, PAPER_REFERENCE)
+        np.testing.assert_allclose(ob.wrench.torque, oa.wrench.torque, rtol=1e-12, atol=1e-12)
+        b.applied(ob.wrench, anti_windup=False)  # delivered in full: no cut
+        s = plant.step(oa.wrench)
+    assert b.rotational._mem[CUT] < 1e-15
+    rot = b.rotational
+    out = b.update(s, PAPER_REFERENCE)
+    tau = out.wrench.torque
+    b.applied(Wrench(out.wrench.force, np.array([0.5 * tau[0], 0.5 * tau[1], 0.25 * tau[2]])))
+    assert rot._mem[CUT] == pytest.approx(0.5, abs=1e-12)  # 1 - the roll/pitch fraction
+    s = plant.step(out.wrench)
+    out = b.update(s, PAPER_REFERENCE)
+    o = rot.last_outputs
+    ft = _finite_time_terms(rot)
+    scale = np.array([0.5, 0.5, 1.0])
+    expected = scale * ft - o[9:12] - rot.chi - o[6:9]  # tau = ft - z1 - chi - F13_hat
+    np.testing.assert_allclose(o[3:6], expected, rtol=1e-10, atol=1e-12)
+    # Held while cut (a smaller cut does not lower it), then released once delivered.
+    b.applied(Wrench(out.wrench.force, 0.9 * out.wrench.torque))
+    assert rot._mem[CUT] == pytest.approx(0.5, abs=1e-12)
+    s = plant.step(out.wrench)
+    out = b.update(s, PAPER_REFERENCE)
+    assert rot._mem[CUT] == pytest.approx(0.5, abs=1e-12)  # the last demand was cut
+    n = 20
+    for _ in range(n):
+        s = plant.step(out.wrench)
+        out = b.update(s, PAPER_REFERENCE)
+    release = AntiWindup().release_time
+    assert rot._mem[CUT] == pytest.approx(0.5 * math.exp(-n * rot.dt / release), rel=1e-12)
+    with pytest.raises(ValueError, match="release_time must be positive"):
+        AntiWindup(release_time=0.0)

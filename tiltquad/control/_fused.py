@@ -23,7 +23,9 @@ Layouts (shared with the Python classes through the constants below):
 * ``mem`` (`MEM_SIZE`,): chi, chi before this step's increment, e2 of the last step, a flag
   (1 once a step was taken), then per subsystem the values held from the last step:
   rotational tau (generalised, at the step start), tau_b, R1(eta); translational f2 at the
-  step start, u, R_E2B(eta) (3x3 row-major).
+  step start, u, R_E2B(eta) (3x3 row-major); then AFTNC's rotational anti-windup: the cut
+  c (the roll and pitch finite-time terms are scaled by 1 - c) and a flag (1 if the last
+  demand was cut).
 * ``k`` (6, 3): the gains K1 ... K6 (Table 1 or 2), ``p`` = 2 beta - 1.
 """
 
@@ -52,7 +54,8 @@ OUT_WNORM, OUT_LNORM = 21, 22
 OUT_SIZE = 23
 CHI, CHI_BEFORE, E2_PREV, HAS_PREV = 0, 3, 6, 9
 HELD_A, HELD_B, HELD_R = 10, 13, 16  # (tau, tau_b, R1) or (f2 start, u, R_E2B)
-MEM_SIZE = 25
+CUT, WAS_CUT = 25, 26  # rotational anti-windup: 1 - the roll/pitch scale, 1 if cut last step
+MEM_SIZE = 27
 
 #: The signals a 6-DOF controller of these kernels logs, in the order `sixdof_update`
 #: writes them (name, width).
@@ -108,12 +111,20 @@ class Adaptive(NamedTuple):
     b0: int
 
 
+class RollPitchCut(NamedTuple):
+    """AFTNC's rotational anti-windup (`cut_roll_pitch`): the factor exp(-dt / release_time)
+    by which the cut c decays per step once the demand is delivered again."""
+
+    decay: float
+
+
 class AftncRot(NamedTuple):
-    """One rotational AFTNC step with the low-rank scheme."""
+    """One rotational AFTNC step with the low-rank scheme and its anti-windup."""
 
     pre: AftncRotPre
     scheme: LowRankState
     adapt: Adaptive
+    cut: RollPitchCut
 
 
 class AftncTraPre(NamedTuple):
@@ -226,6 +237,36 @@ def finite_time_terms(core, ft):
 
 
 @njit(cache=True)
+def release_cut(core, cut):
+    """At the start of a rotational AFTNC step: the cut c decays by ``cut.decay`` if the last
+    demand was delivered (held while the allocation cuts it)."""
+    mem = core.mem
+    if mem[WAS_CUT] == 0.0:
+        mem[CUT] = cut.decay * mem[CUT]
+    mem[WAS_CUT] = 0.0
+
+
+@njit(cache=True)
+def cut_roll_pitch(core, torque_b):
+    """Anti-windup of the rotational AFTNC when the torque demand of the step was cut to the
+    applied ``torque_b`` (3,): r = (tau_app . tau_dem) / |tau_dem|^2 over the roll and pitch
+    body components, clipped to [0, 1] (the fraction of the roll/pitch demand delivered), and
+    c = max(c, 1 - r): the roll and pitch finite-time terms of (30) are scaled by 1 - c from
+    the next step on (`aftnc_rot_post`), so the demand returns toward what the rotors can
+    give instead of trading the position force away for it. Nothing else changes."""
+    mem, out = core.mem, core.out
+    num = 0.0
+    den = 0.0
+    for i in range(2):
+        num += torque_b[i] * out[OUT_CMD + i]
+        den += out[OUT_CMD + i] * out[OUT_CMD + i]
+    if den > 0.0:
+        r = min(max(num / den, 0.0), 1.0)
+        mem[CUT] = max(mem[CUT], 1.0 - r)
+    mem[WAS_CUT] = 1.0
+
+
+@njit(cache=True)
 def hold_integral(core):
     """Undo this step's increment of chi (conditional integration, an anti-windup used only
     while the actuators cannot deliver the demand; the paper has no limits)."""
@@ -312,12 +353,15 @@ def aftnc_rot_pre(st, eta, eta_dot, rp, rv, ra):
 @njit(cache=True)
 def aftnc_rot_post(st, eta):
     """The control law (30) from the estimate in out[OUT_EST:] (F13, the weights before the
-    step): tau = ft - z1 - chi - F13_hat, tau_b = R1^-T tau; holds tau, tau_b and S1 for the
-    next step's filters."""
+    step): tau = ft - z1 - chi - F13_hat, tau_b = R1^-T tau, with the roll and pitch entries
+    of ft scaled by 1 - c (the anti-windup's cut, `cut_roll_pitch`; c = 0 unless a demand was
+    cut: the paper's law); holds tau, tau_b and S1 for the next step's filters."""
     core = st.core
     mem, out = core.mem, core.out
     ft = np.empty(3)
     finite_time_terms(core, ft)
+    for i in range(2):
+        ft[i] *= 1.0 - mem[CUT]
     tau = np.empty(3)
     for i in range(3):
         tau[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - out[OUT_EST + i]
@@ -332,10 +376,11 @@ def aftnc_rot_post(st, eta):
 
 @njit(cache=True)
 def aftnc_rot_step(st, eta, eta_dot, rp, rv, ra):
-    """One rotational AFTNC step with the low-rank scheme: `aftnc_rot_pre`, the scheme's
-    update (28) and adaptive step (30) on S1bar = [0; 0; S13] (rows b0 ...), then
-    `aftnc_rot_post`. Writes ``out``."""
+    """One rotational AFTNC step with the low-rank scheme: `release_cut`, `aftnc_rot_pre`,
+    the scheme's update (28) and adaptive step (30) on S1bar = [0; 0; S13] (rows b0 ...),
+    then `aftnc_rot_post`. Writes ``out``."""
     pre, sc, ad = st.pre, st.scheme, st.adapt
+    release_cut(pre.core, st.cut)
     aftnc_rot_pre(pre, eta, eta_dot, rp, rv, ra)
     lowrank_update(sc, pre.s1f, pre.ftau_x)
     out = pre.core.out
@@ -570,7 +615,10 @@ def _core_of(st):
 @overload(applied_torque)
 def _applied_torque(st, torque_b):
     if _is(st, AftncRot):
-        return lambda st, torque_b: rot_applied(st.pre.core, torque_b)
+        def impl(st, torque_b):
+            cut_roll_pitch(st.pre.core, torque_b)
+            rot_applied(st.pre.core, torque_b)
+        return impl
     if _is(st, AncRot):
         return lambda st, torque_b: None
 
@@ -608,8 +656,9 @@ def sixdof_update(ck, seen, ref, wrench, signals):
 @njit(cache=True)
 def sixdof_applied(ck, achieved):
     """The wrench [u; tau_b] (6,) applied over the coming step when the demand was cut: the
-    filters see it (AFTNC) and the integral terms chi1, chi2 hold this step (conditional
-    integration, an anti-windup)."""
+    filters see it (AFTNC), AFTNC's roll and pitch finite-time terms are cut
+    (`cut_roll_pitch`) and the integral terms chi1, chi2 hold this step (conditional
+    integration); anti-windups."""
     applied_torque(ck.rot, achieved[3:6])
     applied_force(ck.tra, achieved[0:3])
     hold_integral(core_of(ck.rot))

@@ -13,9 +13,17 @@ the paper.
 
 The controllers output body-frame quantities (tau_b, u) and take no MuJoCo objects: they drive
 the paper plant and the MuJoCo plant unchanged.
+
+Beyond the paper (which has no actuator limits): when the allocator cuts the torque demand,
+the roll and pitch finite-time terms of (30) are scaled down to the fraction delivered and
+released over `AntiWindup.release_time` once the demand is delivered again
+(`tiltquad.control._fused.cut_roll_pitch`; docs/control.md, "Beyond the paper").
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +38,29 @@ from .gains import RotationalGains, TranslationalGains
 
 #: Regularisation of P^T L / |L| (Open point 5), in the units of |L|.
 L_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class AntiWindup:
+    """The rotational AFTNC's anti-windup under actuator limits (not in the paper; it acts
+    only after the allocator cut a torque demand): the roll and pitch finite-time terms of
+    (30) are scaled by 1 - c, c = max(c, 1 - the fraction of the roll/pitch demand
+    delivered), held while the demand is cut and decaying as exp(-t / release_time) once it
+    is delivered.
+
+    Attributes:
+        release_time: s, > 0. Default 0.5 s, the reference governor's blend time
+            (`tiltquad.resilience.GovernorSettings.blend_time`): the time the attitude
+            reference takes to move into what the rotors can give, so the full finite-time
+            terms return when the reference they track is attainable again, not sooner.
+    """
+
+    release_time: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.release_time) and self.release_time > 0):
+            raise ValueError(f"AntiWindup.release_time must be positive and finite, got "
+                             f"{self.release_time!r}")
 
 
 def _dense_norms(scheme, out: np.ndarray) -> None:
@@ -50,6 +81,7 @@ class RotationalAFTNC(_Subsystem):
         dt: control period, s.
         seed: seeds the RBF centres.
         fast: low-rank P1 (True) or the dense oracle (False).
+        anti_windup: `AntiWindup` (default: its defaults).
 
     Attributes:
         kernel: the compiled step's state (`tiltquad.control._fused.AftncRot`) with the
@@ -64,9 +96,10 @@ class RotationalAFTNC(_Subsystem):
 
     def __init__(
         self, gains: RotationalGains | None = None, dt: float = 1e-3, *, seed: int = 0,
-        fast: bool = True,
+        fast: bool = True, anti_windup: AntiWindup | None = None,
     ) -> None:
         gains = gains if gains is not None else RotationalGains()
+        self.anti_windup = anti_windup if anti_windup is not None else AntiWindup()
         self.bank = rotational_bank(gains.nodes, seed)
         self.fast = fast
         m, ell = gains.nodes, gains.ell
@@ -82,7 +115,11 @@ class RotationalAFTNC(_Subsystem):
         self._pre = BoundKernel(_fused.aftnc_rot_pre)
         self._post = BoundKernel(_fused.aftnc_rot_post)
         self._applied = BoundKernel(_fused.rot_applied)
+        self._release = BoundKernel(_fused.release_cut)
+        self._cut_rp = BoundKernel(_fused.cut_roll_pitch)
         super().__init__(gains, dt)
+        self._cut = _fused.RollPitchCut(
+            float(np.exp(-self.dt / self.anti_windup.release_time)))
 
     def reset(self) -> None:
         super().reset()
@@ -99,7 +136,8 @@ class RotationalAFTNC(_Subsystem):
         if isinstance(self.scheme, LowRankScheme):
             self.kernel = _fused.AftncRot(
                 self.pre_kernel, self.scheme.kernel_state,
-                _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, self._s13.start))
+                _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, self._s13.start),
+                _fused.RollPitchCut(float(np.exp(-self.dt / self.anti_windup.release_time))))
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
         """One control step from the measured eta, eta_dot (rad, rad/s) and eta_d; returns
@@ -111,6 +149,7 @@ class RotationalAFTNC(_Subsystem):
             return self._output()
         # The dense oracle: the same steps around the numpy scheme.
         g, out = self.gains, self._out
+        self._release(self.core, self._cut)
         self._pre(self.pre_kernel, eta, eta_dot, rp, rv, ra)
         self.scheme.update(self._s1f, self._ftau.x)
         # Adaptive law (30): dW_ci = Gamma (S1bar z2i - c P^T L_i / |L_i|), S1bar = [0; 0; S13];
@@ -125,8 +164,11 @@ class RotationalAFTNC(_Subsystem):
     def applied(self, torque_b: np.ndarray) -> None:
         """Tell the controller the body torque (3,) actually applied over the coming step
         (after allocation limits); the filtered torque tau^fl of (27) must see what the
-        plant received. Without this call it is the demanded torque."""
-        self._applied(self.core, as_input(torque_b))
+        plant received. Without this call it is the demanded torque. It also cuts the roll
+        and pitch finite-time terms to the fraction delivered (`AntiWindup`)."""
+        torque_b = as_input(torque_b)
+        self._cut_rp(self.core, torque_b)
+        self._applied(self.core, torque_b)
 
     def excitation(self) -> Excitation:
         """The Remark 1 check on P1."""
