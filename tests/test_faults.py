@@ -251,3 +251,20 @@ def test_faults_command_writes_the_table(tmp_path, capsys):
     text = (out / "faults.txt").read_text()
     assert text.splitlines()[0] in printed and "rotors 1+3 (opposite)" in text
     assert (out / "faults.png").stat().st_size > 0 and (out / "results.parquet").exists()
+
+
+def test_aftnc_keeps_its_hover_through_a_known_rotor_failure():
+    """Rotor 1 fails at 4 s of a hover (a failure time at which AFTNC without its roll/pitch
+    anti-windup slid 0.6 m off within 0.8 s and 5-9 m later): with it the position error
+    stays within a quarter of the rotor arm (the pivots' distance from the centre, read from
+    the model) for the 2 s after the failure, and the attitude within 0.2 rad."""
+    from tiltquad.model import rotor_geometry
+
+    t_f = 4.0
+    log, plant = _fly(t_f + 2.0, RotorFailure(1, t_f), reference=Hover(), governor=True)
+    arm = float(np.linalg.norm(rotor_geometry(plant.model).position, axis=1).min())
+    assert log.status == "completed", log.message
+    after = log.t >= t_f
+    error = np.linalg.norm(log.xi - log.xi_d, axis=1)[after]
+    assert error.max() < 0.25 * arm, error.max()
+    assert np.abs(log.eta - log.eta_d)[after].max() < 0.2
