@@ -128,11 +128,18 @@ def test_the_detector_names_a_silent_failure_within_the_delay_bound(rotor):
 
 def test_the_detector_does_not_alarm_on_the_saturated_start_or_a_partial_loss():
     """The paper flight's saturated start, and a rotor at 50 % (a partial loss, below the
-    detector's loss threshold): nothing declared lost."""
+    detector's loss threshold): nothing declared lost; at most the partial loss reported,
+    naming rotor 4, no earlier than its persistence after the degradation."""
     log, _ = _fly(1.5, RotorDegradation(4, 0.8, 0.5), governor=True, detector=True)
     assert log.status == "completed"
     assert log.extra["detections"] == []
-    assert not any(msg.startswith("detector") for _, _, msg in log.events)
+    settings = DetectorSettings()
+    for t, _, msg in log.events:
+        if msg.startswith("detector"):
+            assert msg.startswith("detector: rotor 4 gives about ") and "partial loss" in msg
+            fraction = 1.0 - float(msg.split("about ")[1].split()[0])  # the lost fraction
+            assert settings.degraded <= fraction < settings.loss
+            assert t >= 0.8 + settings.persist_degraded
     assert log.extra["faults"] == [{"kind": "degradation", "rotor": 4, "t": 0.8,
                                     "fraction": 0.5}]
 
