@@ -117,9 +117,8 @@ class RotationalAFTNC(_Subsystem):
         self._applied = BoundKernel(_fused.rot_applied)
         self._release = BoundKernel(_fused.release_cut)
         self._cut_rp = BoundKernel(_fused.cut_roll_pitch)
+        self._cut = _fused.RollPitchCut(float(np.exp(-dt / self.anti_windup.release_time)))
         super().__init__(gains, dt)
-        self._cut = _fused.RollPitchCut(
-            float(np.exp(-self.dt / self.anti_windup.release_time)))
 
     def reset(self) -> None:
         super().reset()
@@ -136,8 +135,7 @@ class RotationalAFTNC(_Subsystem):
         if isinstance(self.scheme, LowRankScheme):
             self.kernel = _fused.AftncRot(
                 self.pre_kernel, self.scheme.kernel_state,
-                _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, self._s13.start),
-                _fused.RollPitchCut(float(np.exp(-self.dt / self.anti_windup.release_time))))
+                _fused.Adaptive(self.dt * g.gamma, g.c, L_EPS, self._s13.start), self._cut)
 
     def update(self, eta: np.ndarray, eta_dot: np.ndarray, ref: RefSample) -> SubsystemOutput:
         """One control step from the measured eta, eta_dot (rad, rad/s) and eta_d; returns
