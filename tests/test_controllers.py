@@ -210,7 +210,8 @@ def test_roll_pitch_anti_windup_acts_only_when_the_torque_is_cut():
     for _ in range(30):
         oa, ob = a.update(s, PAPER_REFERENCE), b.update(s, PAPER_REFERENCE)
         np.testing.assert_allclose(ob.wrench.torque, oa.wrench.torque, rtol=1e-12, atol=1e-12)
-        b.applied(ob.wrench, anti_windup=False)  # delivered in full: no cut
+        b.rotational.applied(ob.wrench.torque)  # delivered in full: no cut (chi not held)
+        b.translational.applied(ob.wrench.force)
         s = plant.step(oa.wrench)
     assert b.rotational._mem[CUT] < 1e-15
     rot = b.rotational
@@ -239,3 +240,18 @@ def test_roll_pitch_anti_windup_acts_only_when_the_torque_is_cut():
     assert rot._mem[CUT] == pytest.approx(0.5 * math.exp(-n * rot.dt / release), rel=1e-12)
     with pytest.raises(ValueError, match="release_time must be positive"):
         AntiWindup(release_time=0.0)
+
+
+def test_applied_without_anti_windup_leaves_the_roll_pitch_terms_uncut():
+    """`applied(..., anti_windup=False)` tells AFTNC's filters the applied wrench and neither
+    holds chi nor cuts the roll and pitch finite-time terms."""
+    from tiltquad.control._fused import CUT
+    from tiltquad.state import Wrench
+
+    plant = PaperPlant(PARAMS)
+    c = make_controller("aftnc", PARAMS)
+    out = c.update(plant.state, PAPER_REFERENCE)
+    c.applied(Wrench(out.wrench.force, 0.5 * out.wrench.torque), anti_windup=False)
+    assert c.rotational._mem[CUT] == 0.0
+    c.applied(Wrench(out.wrench.force, 0.5 * out.wrench.torque))
+    assert c.rotational._mem[CUT] == pytest.approx(0.5, abs=1e-12)

@@ -159,13 +159,15 @@ class RotationalAFTNC(_Subsystem):
         self._post(self.pre_kernel, eta)
         return self._output()
 
-    def applied(self, torque_b: np.ndarray) -> None:
+    def applied(self, torque_b: np.ndarray, *, anti_windup: bool = True) -> None:
         """Tell the controller the body torque (3,) actually applied over the coming step
         (after allocation limits); the filtered torque tau^fl of (27) must see what the
-        plant received. Without this call it is the demanded torque. It also cuts the roll
-        and pitch finite-time terms to the fraction delivered (`AntiWindup`)."""
+        plant received. Without this call it is the demanded torque. With ``anti_windup``
+        it also cuts the roll and pitch finite-time terms to the fraction delivered
+        (`AntiWindup`)."""
         torque_b = as_input(torque_b)
-        self._cut_rp(self.core, torque_b)
+        if anti_windup:
+            self._cut_rp(self.core, torque_b)
         self._applied(self.core, torque_b)
 
     def excitation(self) -> Excitation:

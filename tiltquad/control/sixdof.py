@@ -97,10 +97,14 @@ class SixDofController:
         """Tell the controller the body wrench actually applied over the coming step, when
         allocation limits cut the demand: AFTNC's filters then see the applied input, and
         with ``anti_windup`` the integral terms chi1, chi2 hold this step (conditional
-        integration). Call it after `update`, only when the demand was not delivered."""
-        for sub, value in ((self.rotational, wrench.torque), (self.translational, wrench.force)):
-            if isinstance(sub, (RotationalAFTNC, TranslationalAFTNC)):
-                sub.applied(value)
+        integration) and AFTNC's roll and pitch finite-time terms are cut to the fraction
+        delivered (`tiltquad.control.aftnc.AntiWindup`). Call it after `update`, only when
+        the demand was not delivered."""
+        if isinstance(self.rotational, RotationalAFTNC):
+            self.rotational.applied(wrench.torque, anti_windup=anti_windup)
+        if isinstance(self.translational, TranslationalAFTNC):
+            self.translational.applied(wrench.force)
+        for sub in (self.rotational, self.translational):
             if anti_windup:
                 sub.hold_integral()
 
