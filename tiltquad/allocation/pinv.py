@@ -109,7 +109,7 @@ def fast_matrix(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # allocates nothing: no reference counting
 def alloc_pinv_arrays(w, fast_matrix, rotors, nf, hold_servo, hold_push, hold, tmin, inv_kf,
                       step_check, accept_angle, accept_thrust, prev_thrust, big, cmd):
     """`alloc_pinv` with the `FastPath` fields passed one by one (``fast_matrix`` = matrix,
@@ -164,7 +164,7 @@ def alloc_pinv_arrays(w, fast_matrix, rotors, nf, hold_servo, hold_push, hold, t
     return (STEP_TOO_FAR if far else ACCEPTED), margin
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # allocates nothing: no reference counting
 def alloc_pinv(w, fp, hold_servo, hold_push, prev_thrust, step_check, big, cmd):
     """Layer 1 for the demand w = [u; tau_b] (6,) (module docstring).
 

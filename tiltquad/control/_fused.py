@@ -462,10 +462,8 @@ def _anc_network(v, net, s, w, gain, c, out):
     """S = S(v) into s, the estimate W^T S into out, then the sigma-modification step of W
     ((49), (50)); out gets |W| after the step (and NaN for |L|: ANC has none)."""
     rbf_bank(v, net, s)
-    est = np.empty(3)
-    _kernels.sigma_mod_step(w, s, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, est)
-    for i in range(3):
-        out[OUT_EST + i] = est[i]
+    _kernels.sigma_mod_step(w, s, out[OUT_ERR2:OUT_ERR2 + 3], gain, c,
+                            out[OUT_EST:OUT_EST + 3])
     out[OUT_WNORM] = _frobenius(w)
     out[OUT_LNORM] = np.nan
 
@@ -480,11 +478,10 @@ def anc_rot_step(st, eta, eta_dot, rp, rv, ra):
     backstep(eta, eta_dot, rp, rv, ra, core, False)
     _anc_network(_rotational_inputs(eta, eta_dot, out), st.net, st.s13, st.w13, st.gain,
                  st.c, out)
-    tau = np.empty(3)
+    k = core.k
     for i in range(3):
-        tau[i] = -core.k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - out[OUT_EST + i]
-        out[OUT_GEN + i] = tau[i]
-    frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
+        out[OUT_GEN + i] = -k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - out[OUT_EST + i]
+    frames.body_torque_into(eta, out[OUT_GEN:OUT_GEN + 3], out[OUT_CMD:OUT_CMD + 3])
     core.mem[HAS_PREV] = 1.0
 
 
@@ -500,14 +497,14 @@ def anc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
         v[i] = abs(xi_dot[i]) * xi_dot[i]
         v[3 + i] = out[OUT_ALPHA_DOT + i]
     _anc_network(v, st.net, st.s2, st.w, st.gain, st.c, out)
-    vv = np.empty(3)
-    for i in range(3):
-        vv[i] = -core.k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - st.grav[i] \
-            - out[OUT_EST + i]
+    k, g = core.k, st.grav
+    v0 = -k[2, 0] * out[OUT_ERR2] - out[OUT_ERR] - g[0] - out[OUT_EST]
+    v1 = -k[2, 1] * out[OUT_ERR2 + 1] - out[OUT_ERR + 1] - g[1] - out[OUT_EST + 1]
+    v2 = -k[2, 2] * out[OUT_ERR2 + 2] - out[OUT_ERR + 2] - g[2] - out[OUT_EST + 2]
     r = np.empty((3, 3))
     frames.rot_e2b_into(eta, r)
     for i in range(3):
-        ui = st.mass * (r[i, 0] * vv[0] + r[i, 1] * vv[1] + r[i, 2] * vv[2])
+        ui = st.mass * (r[i, 0] * v0 + r[i, 1] * v1 + r[i, 2] * v2)
         out[OUT_CMD + i] = ui
         out[OUT_GEN + i] = ui
     core.mem[HAS_PREV] = 1.0
@@ -583,7 +580,7 @@ def _applied_force(st, force_b):
         return lambda st, force_b: None
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # the loop calling it counts no references; the steps allocate
 def sixdof_update(ck, seen, ref, wrench, signals):
     """One 6-DOF step from the measured state vector ``seen`` (15,) and the reference row
     ``ref`` (2, 3, 3): both subsystems, the wrench [u; tau_b] into ``wrench`` (6,) and the

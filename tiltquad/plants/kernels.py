@@ -137,6 +137,8 @@ class MujocoKernel(NamedTuple):
     floor_check: int          # Callback: 1 if a vehicle geom touches the floor
     state: np.ndarray         # (15,) state vector after the last physics step
     speed: np.ndarray         # (n,) commanded rotor speeds, rad/s
+    work: np.ndarray          # (8,) scratch of `before_substep`: mid-step quaternion, turn
+    rot: np.ndarray           # (3, 3) scratch of `before_substep`: mid-step rotation
 
 
 #: Parameters of the paper plant (a structured array of one record).
@@ -166,12 +168,12 @@ class PaperKernel(NamedTuple):
 # MuJoCo plant
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sinusoid(row, t):
     return row[0] + row[1] * math.sin(row[2] * t + row[3])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def contact_needed(pk, dynamic):
     """True if a collision geom of the vehicle may come within its margin of a floor plane
     during the coming physics step (``dynamic``) or at the current state.
@@ -199,7 +201,7 @@ def contact_needed(pk, dynamic):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def set_contact(pk, on):
     """Switch MuJoCo's contact detection (``mjDSBL_CONTACT``) for the coming physics steps."""
     p = pk.params[0]
@@ -212,7 +214,7 @@ def set_contact(pk, on):
     p.collide = 1 if on else 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def rotor_thrusts(pk, to_ctrl):
     """With spinning propellers: each rotor's thrust T = c k_f w^2 of its spin speed w
     (k_f w^2 clipped to T_max; c the rotor's thrust fraction, 0 for a failed rotor), into the
@@ -233,7 +235,7 @@ def rotor_thrusts(pk, to_ctrl):
             pk.ctrl[rot.thrust_ctrl] = thrust
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def before_substep(pk):
     """The applied forces and inertia held over the coming physics step [t, t + h], at its
     middle t + h/2 with the state predicted there (docs/model.md): omega_m = omega_b + (h/2)
@@ -255,36 +257,35 @@ def before_substep(pk):
     t = (p.substeps + 0.5) * h
     for i in range(6):
         p.vel0[i] = v[i]
-    vm = np.empty(3)
-    wm = np.empty(3)
-    turn = np.empty(4)
-    for i in range(3):
-        vm[i] = v[i] + half * p.acc[i]
-        wm[i] = v[3 + i] + half * p.acc[3 + i]
     # Mid-step attitude: q (x) exp(theta / 2), theta = omega h/2 + omega_dot h^2/8 (body).
     c2 = 0.125 * h * h
     tx, ty, tz = half * v[3] + c2 * p.acc[3], half * v[4] + c2 * p.acc[4], \
         half * v[5] + c2 * p.acc[5]
     angle = math.sqrt(tx * tx + ty * ty + tz * tz)
-    quat = q[3:7].copy()
+    quat, turn, r = pk.work[0:4], pk.work[4:8], pk.rot
     if angle > 1e-300:
         k = math.sin(0.5 * angle) / angle
         turn[0], turn[1], turn[2], turn[3] = math.cos(0.5 * angle), k * tx, k * ty, k * tz
         frames.quat_mul_into(q[3:7], turn, quat)
-    r = np.empty((3, 3))
+    else:
+        for i in range(4):
+            quat[i] = q[3 + i]
     frames.quat_to_rot_into(quat, r)
     # Body-frame torque: ideal torque + tau_f^b = -g |omega| omega (Table 1); world-frame
     # force: R u + F_f (F_f = -d |xi_dot| xi_dot, Table 2) + the gust.
-    torque = np.empty(3)
-    force = np.empty(3)
+    w = p.wrench
+    wm0 = v[3] + half * p.acc[3]
+    wm1 = v[4] + half * p.acc[4]
+    wm2 = v[5] + half * p.acc[5]
+    tq0 = w[3] - _sinusoid(p.gdamp[0], t) * abs(wm0) * wm0
+    tq1 = w[4] - _sinusoid(p.gdamp[1], t) * abs(wm1) * wm1
+    tq2 = w[5] - _sinusoid(p.gdamp[2], t) * abs(wm2) * wm2
     for i in range(3):
-        torque[i] = p.wrench[3 + i] - _sinusoid(p.gdamp[i], t) * abs(wm[i]) * wm[i]
+        vm = v[i] + half * p.acc[i]
+        pk.xfrc[i] = (r[i, 0] * w[0] + r[i, 1] * w[1] + r[i, 2] * w[2]
+                      - _sinusoid(p.ddamp[i], t) * abs(vm) * vm + p.gust[i])
     for i in range(3):
-        force[i] = (r[i, 0] * p.wrench[0] + r[i, 1] * p.wrench[1] + r[i, 2] * p.wrench[2]
-                    - _sinusoid(p.ddamp[i], t) * abs(vm[i]) * vm[i] + p.gust[i])
-    for i in range(3):
-        pk.xfrc[i] = force[i]
-        pk.xfrc[3 + i] = r[i, 0] * torque[0] + r[i, 1] * torque[1] + r[i, 2] * torque[2]
+        pk.xfrc[3 + i] = r[i, 0] * tq0 + r[i, 1] * tq1 + r[i, 2] * tq2
     if p.vary != 0:
         for i in range(3):
             row = p.inertia[i]
@@ -292,7 +293,7 @@ def before_substep(pk):
     return contact_needed(pk, True)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # euler_rates_into allocates
 def state_vector(free_qpos, free_qvel, out):
     """The state vector (15,) of the free joint's qpos (7,) and qvel (6,) into out: xi,
     xi_dot, eta (ZYX Euler angles of the quaternion; psi in [-pi, pi]), eta_dot = R1(eta)^-1
@@ -305,7 +306,7 @@ def state_vector(free_qpos, free_qvel, out):
     frames.euler_rates_into(out[6:9], out[12:15], out[9:12])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def after_substep(pk):
     """Check the physics step that just ran and record it: DIVERGED if MuJoCo reported a bad
     qpos/qvel/qacc (it then resets the data) or qvel is not finite, NEW_WARNING in strict mode
@@ -333,7 +334,7 @@ def after_substep(pk):
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def physics_substep(pk):
     """One physics step: `before_substep`, contact detection switched as it says, ``mj_step``
     (through its address while contacts are off, else through the bindings), `after_substep`.
@@ -349,7 +350,7 @@ def physics_substep(pk):
     return after_substep(pk)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def mujoco_advance(pk):
     """One control period: ``n_sub`` physics steps. Returns (status, physics step index of a
     failure or n_sub)."""
@@ -363,7 +364,7 @@ def mujoco_advance(pk):
     return OK, pk.n_sub
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def mujoco_actuators(pk, servo, push, speed):
     """Write an actuator command (servo and push angles, rad; rotor speeds, rad/s; each (n,))
     to ``ctrl``: the speeds to the rotor motors (spinning propellers; 0 for a failed rotor),
@@ -397,7 +398,7 @@ def mujoco_actuators(pk, servo, push, speed):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def mujoco_wrench(pk, wrench):
     """Command an ideal body wrench [u (N); tau_b (N m)] (6,): every thrust (command and lag)
     zero, the propellers stopped (their motors off: the setpoint at the spin angle), the
@@ -427,7 +428,7 @@ def mujoco_wrench(pk, wrench):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def mujoco_log_row(pk, lg, j):
     """Row j of the MuJoCo columns ``lg`` (a `MujocoLog`): the current pose and gimbal angles,
     the lagged thrusts and the rotor speeds commanded so far (`log_command` overwrites them
@@ -479,7 +480,7 @@ def paper_rhs(t, x, u, tau, pp, out):
         out[6 + i] = eta_dot[i]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # allocates (called from code without reference counting)
 def paper_rk4(pk):
     """One control period of the paper plant: ``substeps`` classical RK4 steps of `paper_rhs`
     with the wrench of ``pk.wrench`` held, in place on ``pk.x``."""
@@ -506,7 +507,7 @@ def paper_rk4(pk):
     pp.steps += 1
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # allocates (called from code without reference counting)
 def paper_state(pk, out):
     """The paper plant's state vector (15,) into out (omega_b = R1 eta_dot, eq. 2)."""
     for i in range(12):
@@ -555,7 +556,14 @@ def _is(pk, cls):
     return getattr(pk, "instance_class", None) is cls
 
 
-@overload(read_state)
+#: The per-step functions that take a kernel state are compiled without numba's reference
+#: counting (``_nrt=False``; they allocate nothing): a compiled function otherwise increments
+#: and decrements the count of every array of a state passed to it, at each call
+#: (docs/flight-loop.md, "Speed").
+_NO_NRT = {"_nrt": False}
+
+
+@overload(read_state, jit_options=_NO_NRT)
 def _read_state(pk, out):
     if _is(pk, MujocoKernel):
         def impl(pk, out):
@@ -566,7 +574,7 @@ def _read_state(pk, out):
         return lambda pk, out: paper_state(pk, out)
 
 
-@overload(apply_wrench)
+@overload(apply_wrench, jit_options=_NO_NRT)
 def _apply_wrench(pk, wrench):
     if _is(pk, MujocoKernel):
         return lambda pk, wrench: mujoco_wrench(pk, wrench)
@@ -581,7 +589,7 @@ def _apply_wrench(pk, wrench):
         return impl
 
 
-@overload(apply_actuators)
+@overload(apply_actuators, jit_options=_NO_NRT)
 def _apply_actuators(pk, servo, push, speed):
     if _is(pk, MujocoKernel):
         return lambda pk, servo, push, speed: mujoco_actuators(pk, servo, push, speed)
@@ -589,7 +597,7 @@ def _apply_actuators(pk, servo, push, speed):
         return lambda pk, servo, push, speed: 3
 
 
-@overload(advance)
+@overload(advance, jit_options=_NO_NRT)
 def _advance(pk):
     if _is(pk, MujocoKernel):
         return lambda pk: mujoco_advance(pk)
@@ -600,7 +608,7 @@ def _advance(pk):
         return impl
 
 
-@overload(log_command)
+@overload(log_command, jit_options=_NO_NRT)
 def _log_command(pk, lg, j):
     if _is(pk, MujocoKernel) and _is(lg, MujocoLog):
         def impl(pk, lg, j):
@@ -614,7 +622,7 @@ def _log_command(pk, lg, j):
         return lambda pk, lg, j: None
 
 
-@overload(touching_floor)
+@overload(touching_floor, jit_options=_NO_NRT)
 def _touching_floor(pk):
     if _is(pk, MujocoKernel):
         def impl(pk):
@@ -626,7 +634,7 @@ def _touching_floor(pk):
         return lambda pk: False
 
 
-@overload(log_row)
+@overload(log_row, jit_options=_NO_NRT)
 def _log_row(pk, lg, j):
     if _is(pk, MujocoKernel) and _is(lg, MujocoLog):
         return lambda pk, lg, j: mujoco_log_row(pk, lg, j)

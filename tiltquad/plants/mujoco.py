@@ -461,7 +461,7 @@ class MujocoPlant:
             mj_step=int(address or 0), model=int(m._address), data=int(d._address),
             flags=flags, contact_bit=_NO_CONTACT, binding_step=self._binding.address,
             floor_check=self._floor_callback.address, state=np.zeros(15),
-            speed=np.zeros(n),
+            speed=np.zeros(n), work=np.zeros(8), rot=np.zeros((3, 3)),
         )
         self._step_actuators = BoundKernel(kern.step_actuators)
         self._step_wrench = BoundKernel(kern.step_wrench)

@@ -68,12 +68,13 @@ class AllocKernel(NamedTuple):
     achieved: np.ndarray   # (6,) the wrench the answer produces
     residual: np.ndarray   # (6,) achieved - demand
     up: np.ndarray         # (3,) the world's up axis in the body frame (lift floor)
+    rot: np.ndarray        # (3, 3) scratch: R_E2B of the measured attitude
     qp_fn: int             # Callback address: the allocator in Python
     flips: np.ndarray      # (F, 3): step, saturated (1) or feasible again (0), margin
     log: AllocLog
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def allocate(k, ak, w, eta):
     """The allocation of step k for the demand w (6,) at the measured attitude eta: layer 1
     if it takes it, else the Python allocator. Returns 0, or 1 if the Python allocator
@@ -84,7 +85,7 @@ def allocate(k, ak, w, eta):
     for i in range(6):
         ak.demand[i] = w[i]
     if st.lift != 0:
-        r = np.empty((3, 3))
+        r = ak.rot
         frames.rot_e2b_into(eta, r)
         for i in range(3):
             ak.up[i] = r[i, 2]
@@ -122,6 +123,11 @@ def allocate(k, ak, w, eta):
     return 0
 
 
+@njit(cache=True, _nrt=True)  # a controller's kernels allocate; `act` counts no references
+def _applied(ck, k, achieved):
+    return applied(ck, k, achieved)
+
+
 def act(k, j, pk, ck, ak, lk):
     """The act stage of step k (log row j): the demand ``lk.wrench`` to the plant's command
     (module docstring). Returns 0, 1 if a Python component raised, 2 if the plant refused
@@ -138,7 +144,7 @@ def _none(x):
     return isinstance(x, (types.NoneType, types.Omitted)) or x is None
 
 
-@overload(act)
+@overload(act, jit_options={"_nrt": False})  # as `allocate`
 def _act(k, j, pk, ck, ak, lk):
     if _none(ak):
         def impl(k, j, pk, ck, ak, lk):
@@ -157,7 +163,7 @@ def _act(k, j, pk, ck, ak, lk):
             for i in range(6):
                 ak.log.residual[j, i] = ak.residual[i]
                 lk.achieved[i] = ak.achieved[i]
-            if st.feasible == 0 and applied(ck, k, ak.achieved) != 0:
+            if st.feasible == 0 and _applied(ck, k, ak.achieved) != 0:
                 return 1
             n = ak.cur.shape[0] // 4
             if apply_actuators(pk, ak.cur[2 * n:3 * n], ak.cur[3 * n:], ak.cur[n:2 * n]) != 0:

@@ -173,6 +173,7 @@ class QpAllocation:
             fast=fast, state=st, prev=np.zeros(4 * n), cur=np.zeros(4 * n), big=np.zeros(rows),
             prev_big=np.zeros(rows), demand=np.zeros(6), prev_demand=np.zeros(6),
             achieved=np.zeros(6), residual=np.zeros(6), up=np.array([0.0, 0.0, 1.0]),
+            rot=np.zeros((3, 3)),
             qp_fn=self.callback.address, flips=np.zeros((SATURATION_EVENTS_MAX, 3)),
             log=self._log_cls(log.alloc_margin, log.alloc_feasible, log.alloc_residual))
         return self.kernel

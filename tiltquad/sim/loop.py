@@ -40,14 +40,15 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from .. import frames
 from ..control.kernels import update
 from ..plants.kernels import OK as PLANT_OK
 from ..plants.kernels import advance, log_command, log_row, read_state, touching_floor
 from ..resilience.detector import detect
-from ..resilience.governor import govern, governed
+from ..resilience.governor import govern
 from .actuation import act
 
 #: Why `fly` returned (``LoopKernel.info[0]``; ``info[1]`` is the step k it stopped at).
@@ -106,7 +107,56 @@ class LogColumns(NamedTuple):
     signals: np.ndarray   # (N, S) the controller's signals
 
 
-@njit(cache=True)
+# The loop and its own stages are compiled without numba's reference counting (``_nrt=False``;
+# they allocate nothing): a compiled function otherwise increments and decrements the count of
+# every array of every state passed to it at each call, a few hundred atomic operations a step
+# (docs/flight-loop.md, "Speed"). Components that allocate are called through functions
+# compiled with it (``_nrt=True``, which their callees inherit).
+_NO_NRT = {"_nrt": False}
+
+
+@njit(cache=True, _nrt=True)
+def _body_rates(eta, eta_dot, out):
+    frames.body_rates_into(eta, eta_dot, out)
+
+
+@njit(cache=True, _nrt=True)
+def _governor_stage(gk, k, j, lk, ak, mission):
+    return govern(gk, k, j, lk, ak, mission)
+
+
+@njit(cache=True, _nrt=True)
+def _detector_stage(dk, pk, j):
+    return detect(dk, pk, j)
+
+
+def _none(x):
+    return isinstance(x, (types.NoneType, types.Omitted)) or x is None
+
+
+def governor_stage(gk, k, j, lk, ak, mission):
+    """`tiltquad.resilience.governor.govern` (nothing without a governor)."""
+
+
+def detector_stage(dk, pk, j):
+    """`tiltquad.resilience.detector.detect` (nothing without a detector)."""
+
+
+@overload(governor_stage, jit_options=_NO_NRT)
+def _governor_stage_impl(gk, k, j, lk, ak, mission):
+    if _none(gk):
+        return lambda gk, k, j, lk, ak, mission: 0
+    return lambda gk, k, j, lk, ak, mission: _governor_stage(gk, k, j, lk, ak, mission)
+
+
+@overload(detector_stage, jit_options=_NO_NRT)
+def _detector_stage_impl(dk, pk, j):
+    if _none(dk):
+        return lambda dk, pk, j: 0
+    return lambda dk, pk, j: _detector_stage(dk, pk, j)
+
+
+@njit(cache=True, _nrt=False)
 def measure(k, pk, lk):
     """The true state of step k into ``sv`` (yaw unwrapped) and the state the controller sees
     into ``seen`` (the noise row added; omega_b = R1(eta) eta_dot of the noisy angles)."""
@@ -121,13 +171,13 @@ def measure(k, pk, lk):
         row = lk.noise[k - s.block0]
         for i in range(12):
             seen[i] = sv[i] + row[i]
-        frames.body_rates_into(seen[6:9], seen[9:12], seen[12:15])
+        _body_rates(seen[6:9], seen[9:12], seen[12:15])
     else:
         for i in range(15):
             seen[i] = sv[i]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def record(j, lk, ref, log):
     """Row j of the log from the true state, the reference and the demand, then the exit
     checks in this order: NON_FINITE (a state or demand entry is NaN or inf), RUNAWAY (a
@@ -164,16 +214,21 @@ def record(j, lk, ref, log):
     return CONTINUE
 
 
-@njit(cache=True, inline="always")  # compiled once, as part of `fly`
+@njit(cache=True, inline="always", _nrt=False)  # compiled once, as part of `fly`
 def control_step(k, pk, ck, ak, gk, dk, lk, log, plog):
     """Control step k (module docstring). Returns CONTINUE or why the loop must stop."""
     s = lk.scalars[0]
     measure(k, pk, lk)
     j = k - s.base
     mission = lk.ref[k - s.block0]
-    if govern(gk, k, j, lk, ak, mission) != 0:
+    if governor_stage(gk, k, j, lk, ak, mission) != 0:
         return CALLBACK
-    ref = governed(gk, mission)
+    # The row the controller tracks (`tiltquad.resilience.governor.governed`), chosen here:
+    # code without reference counting cannot take an array a compiled function returns.
+    if gk is None:
+        ref = mission
+    else:
+        ref = gk.out
     if update(ck, k, lk.seen, ref, lk.wrench, lk.signals) != 0:
         return CALLBACK
     code = record(j, lk, ref, log)
@@ -192,12 +247,12 @@ def control_step(k, pk, ck, ak, gk, dk, lk, log, plog):
     if status != PLANT_OK:
         lk.info[2], lk.info[3] = status, sub
         return PLANT_FAILED
-    if detect(dk, pk, j) != 0:
+    if detector_stage(dk, pk, j) != 0:
         return DETECTED
     return CONTINUE
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def fly(k0, k1, pk, ck, ak, gk, dk, lk, log, plog):
     """Control steps k0 ... k1 - 1 on the plant ``pk`` with the controller ``ck``, the
     allocator ``ak`` (None: the wrench goes to the plant as it is), the governor ``gk`` and
