@@ -165,6 +165,42 @@ def test_the_other_codes(model: mujoco.MjModel, allocator: Allocator) -> None:
     assert run_kernel(fp, w)[0] == P.ACCEPTED  # without a previous answer
 
 
+def _same_answer(a, b) -> None:
+    assert (a.stage, a.feasible, a.qp_step) == (b.stage, b.feasible, b.qp_step)
+    for name in ANGLE_FIELDS + ("achieved", "residual"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-9)
+    assert a.margin == pytest.approx(b.margin, rel=1e-9, abs=1e-12)
+
+
+def test_allocate_takes_layer_1_made_by_its_caller(model: mujoco.MjModel) -> None:
+    """The flight loop hands `allocate` the layer 1 it made (``layer1``): the answers are
+    those `allocate` gives evaluating layer 1 itself, whatever the kernel's code (accepted,
+    a broken limit, a step too far; two allocators: no shared solver history)."""
+    w0 = hover(model)
+    cases = [(w0 + [0.5, -0.3, 1.0, 0.01, 0.02, 0.0], None),  # accepted
+             (np.array([0, 0, 200.0, 0, 0, 0]), None),  # a broken limit
+             (w0 + [-3, 0, 0, 0, 0.3, 0], w0 + [3, 0, 0, 0, 0, 0])]  # a step too far
+    codes = []
+    for w, before in cases:
+        own, told = Allocator(model), Allocator(model)
+        previous = None if before is None else own.allocate(before)
+        previous_told = None if before is None else told.allocate(before)
+        fp = told.fast_path()
+        hold = (None, None, None) if previous_told is None else (
+            previous_told.servo, previous_told.push, previous_told.thrust)
+        layer1 = run_kernel(fp, w, *hold)
+        codes.append(layer1[0])
+        _same_answer(told.allocate(w, previous_told, layer1=layer1), own.allocate(w, previous))
+    assert codes == [P.ACCEPTED, P.LIMIT_BROKEN, P.STEP_TOO_FAR]
+    # It is taken as given, not made again: a code of a broken limit sends an acceptable
+    # demand to the QPs.
+    w = cases[0][0]
+    _, _, big, cmd = run_kernel(Allocator(model).fast_path(), w)
+    answer = Allocator(model).allocate(w, layer1=(P.LIMIT_BROKEN, 0.0, big, cmd))
+    assert answer.stage == "qp" and answer.feasible
+    assert Allocator(model).allocate(w).stage == "pinv"
+
+
 def test_thrust_along_the_arm_is_left_to_the_general_path(model: mujoco.MjModel) -> None:
     """With no tilt margin a pseudo-inverse answer can put a thrust along the arm (its servo
     angle undefined): the kernel hands it back and `allocate` holds the servo angle."""

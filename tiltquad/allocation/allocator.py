@@ -250,6 +250,7 @@ class Allocator:
         failed: Iterable[int] | None = None,
         *,
         up: Sequence[float] | np.ndarray | None = None,
+        layer1: tuple[int, float, np.ndarray, np.ndarray] | None = None,
     ) -> Allocation:
         """Allocate a body wrench to tilt angles and rotor speeds.
 
@@ -266,6 +267,10 @@ class Allocator:
                 then a saturated answer keeps the lift floor (`tiltquad.allocation.lift`).
                 None (the default), or without ``lift_floor``: the answer does not depend on
                 it.
+            layer1: layer 1's result for this demand, ``previous`` and rotor set when the
+                caller made it already (the flight loop, `tiltquad.allocation.pinv.alloc_pinv`
+                on `fast_path`): (code, value, big, cmd), the arrays the answer's own (not
+                written by the caller afterwards). None: layer 1 is evaluated here.
 
         Returns:
             An :class:`Allocation`; its commands are always finite and within limits.
@@ -317,13 +322,17 @@ class Allocator:
 
         # Layer 1: pseudo-inverse, accepted inside the exact limits (one compiled call; the
         # demand is within the cap).
-        matrix, rotors, nf, hold, tmin, inv_kf, check, angle, thrust, _ = fp
-        big = np.empty(matrix.shape[0])
-        cmd = np.empty(4 * s.n_rotors)
-        step_check = previous is not None and check
-        code, value = alloc_pinv_arrays(
-            w, matrix, rotors, nf, hold_servo, hold_push, hold, tmin, inv_kf, step_check,
-            angle, thrust, previous.thrust if step_check else s.zeros, big, cmd)
+        nf = fp.n_f
+        if layer1 is not None:
+            code, value, big, cmd = layer1
+        else:
+            matrix, rotors, nf, hold, tmin, inv_kf, check, angle, thrust, _ = fp
+            big = np.empty(matrix.shape[0])
+            cmd = np.empty(4 * s.n_rotors)
+            step_check = previous is not None and check
+            code, value = alloc_pinv_arrays(
+                w, matrix, rotors, nf, hold_servo, hold_push, hold, tmin, inv_kf, step_check,
+                angle, thrust, previous.thrust if step_check else s.zeros, big, cmd)
         if code == LIMIT_BROKEN:  # by `value` (/ T_max): the QPs
             return self._qp(w, wl, problem, hold_servo, hold_push, big.tolist(), value,
                             previous, lift)

@@ -42,6 +42,8 @@ ALLOC_STATE = np.dtype([
     ("changes", "i8"),    # verdict changes so far
     ("unmet", "i8"),      # the last answer's `Allocation.unmet` (code of
                           # `tiltquad.resilience.governor.UNMET_CODES`)
+    ("layer1", "i8"),     # layer 1's code for this step's demand (-1: not evaluated); the
+    ("layer1_value", "f8"),  # Python allocator takes it and its value, ``big`` and ``cur``
 ])
 
 
@@ -91,9 +93,11 @@ def allocate(k, ak, w, eta):
             ak.up[i] = r[i, 2]
     n = ak.prev.shape[0] // 4
     accepted = False
+    st.layer1 = -1
     if st.use_fast != 0:
         code, value = alloc_pinv(ak.demand, fp, ak.prev[2 * n:3 * n], ak.prev[3 * n:],
                                  ak.prev[:n], st.has_prev != 0, ak.big, ak.cur)
+        st.layer1, st.layer1_value = code, value
         if code == ACCEPTED:
             accepted = True
             nf = fp.n_f

@@ -211,7 +211,13 @@ class QpAllocation:
         st = self._state[0]
         previous = self.previous_answer()
         up = ak.up.copy() if st["lift"] else None
-        answer = self.allocator.allocate(ak.demand.copy(), previous, self.failed, up=up)
+        code = int(st["layer1"])
+        if code < 0:  # no layer 1 in the loop (no fast path for the rotor set)
+            answer = self.allocator.allocate(ak.demand.copy(), previous, self.failed, up=up)
+        else:  # layer 1, evaluated by the loop: not made again
+            layer1 = (code, float(st["layer1_value"]), ak.big.copy(), ak.cur.copy())
+            answer = self.allocator.allocate(ak.demand.copy(), previous, self.failed, up=up,
+                                             layer1=layer1)
         ak.cur[:n], ak.cur[n:2 * n] = answer.thrust, answer.rotor_speed
         ak.cur[2 * n:3 * n], ak.cur[3 * n:] = answer.servo, answer.push
         ak.achieved[:] = answer.achieved
