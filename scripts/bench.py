@@ -251,12 +251,13 @@ def bench_breakdown(duration: float, repeats: int = 3) -> None:
     from tiltquad.plants.kernels import advance
     from tiltquad.references import sample_block
 
-    @njit
+    # Compiled as the loop is, without reference counting (docs/flight-loop.md, "Speed").
+    @njit(_nrt=False)
     def controller_steps(ck, seen, refs, wrench, signals):
         for k in range(seen.shape[0]):
             update(ck, k, seen[k], refs[k], wrench, signals)
 
-    @njit
+    @njit(_nrt=False)
     def physics_steps(pk, n):
         for _ in range(n):
             advance(pk)
