@@ -30,6 +30,7 @@ ERROR event naming the fields.
 from __future__ import annotations
 
 import heapq
+import inspect
 import math
 import time
 from collections.abc import Callable
@@ -148,6 +149,13 @@ class QpAllocation:
         if not callable(getattr(allocator, "allocate", None)):
             raise TypeError(f"allocator must be a tiltquad.allocation.Allocator (or have its "
                             f"allocate method), got {type(allocator).__name__}")
+        # Whether its allocate takes the loop's layer 1 (`Allocator.allocate`'s ``layer1``; a
+        # subclass overriding allocate without it evaluates layer 1 itself).
+        try:
+            takes = "layer1" in inspect.signature(allocator.allocate).parameters
+        except (TypeError, ValueError):
+            takes = False
+        self._takes_layer1 = takes
         self.callback = Callback(self._answer)
         self._kernel_cls, self._log_cls = AllocKernel, AllocLog
         self.kernel: Any = None
@@ -212,7 +220,7 @@ class QpAllocation:
         previous = self.previous_answer()
         up = ak.up.copy() if st["lift"] else None
         code = int(st["layer1"])
-        if code < 0:  # no layer 1 in the loop (no fast path for the rotor set)
+        if code < 0 or not self._takes_layer1:  # no layer 1 in the loop, or not taken
             answer = self.allocator.allocate(ak.demand.copy(), previous, self.failed, up=up)
         else:  # layer 1, evaluated by the loop: not made again
             layer1 = (code, float(st["layer1_value"]), ak.big.copy(), ak.cur.copy())
