@@ -468,7 +468,7 @@ def _anc_network(v, net, s, w, gain, c, out):
     out[OUT_LNORM] = np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # allocates; its callers count no references
 def anc_rot_step(st, eta, eta_dot, rp, rv, ra):
     """(49): alpha1 = eta_d_dot - K1 z1, tau = -K3 z2 - z1 - W^T S13, tau_b = R1^-T tau, then
     dW = Gamma (S13 z2^T - c W) (one Euler step). The net reads S13's inputs from
@@ -485,7 +485,7 @@ def anc_rot_step(st, eta, eta_dot, rp, rv, ra):
     core.mem[HAS_PREV] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # allocates; its callers count no references
 def anc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     """(50): alpha2 = xi_d_dot - K1 e1, u = m_v R_E2B (-K3 e2 - e1 - F_g/m_v - W^T S2), then
     dW = Gamma (S2 e2^T - c W). Writes ``out``."""
@@ -538,10 +538,25 @@ def _is(x, cls):
     return getattr(x, "instance_class", None) is cls
 
 
+# `sixdof_update` and the dispatch below count no references (``_nrt=False``): numba would
+# otherwise increment and decrement the count of every array of the controller's state at
+# each call (docs/flight-loop.md, "Speed"). The subsystem steps allocate: they are compiled
+# with reference counting, the AFTNC steps through these two.
+@njit(cache=True, _nrt=True)
+def _aftnc_rot_counted(st, eta, eta_dot, rp, rv, ra):
+    aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
+
+
+@njit(cache=True, _nrt=True)
+def _aftnc_tra_counted(st, xi, xi_dot, eta, rp, rv, ra):
+    aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra)
+
+
 @overload(rot_step)
 def _rot_step(st, eta, eta_dot, rp, rv, ra):
     if _is(st, AftncRot):
-        return lambda st, eta, eta_dot, rp, rv, ra: aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
+        return lambda st, eta, eta_dot, rp, rv, ra: _aftnc_rot_counted(st, eta, eta_dot, rp, rv,
+                                                                       ra)
     if _is(st, AncRot):
         return lambda st, eta, eta_dot, rp, rv, ra: anc_rot_step(st, eta, eta_dot, rp, rv, ra)
 
@@ -549,8 +564,8 @@ def _rot_step(st, eta, eta_dot, rp, rv, ra):
 @overload(tra_step)
 def _tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     if _is(st, AftncTra):
-        return lambda st, xi, xi_dot, eta, rp, rv, ra: aftnc_tra_step(st, xi, xi_dot, eta, rp,
-                                                                       rv, ra)
+        return lambda st, xi, xi_dot, eta, rp, rv, ra: _aftnc_tra_counted(st, xi, xi_dot, eta,
+                                                                           rp, rv, ra)
     if _is(st, AncTra):
         return lambda st, xi, xi_dot, eta, rp, rv, ra: anc_tra_step(st, xi, xi_dot, eta, rp,
                                                                      rv, ra)
@@ -580,7 +595,7 @@ def _applied_force(st, force_b):
         return lambda st, force_b: None
 
 
-@njit(cache=True, _nrt=True)  # the loop calling it counts no references; the steps allocate
+@njit(cache=True, _nrt=False)  # no reference counting (see `_aftnc_rot_counted`)
 def sixdof_update(ck, seen, ref, wrench, signals):
     """One 6-DOF step from the measured state vector ``seen`` (15,) and the reference row
     ``ref`` (2, 3, 3): both subsystems, the wrench [u; tau_b] into ``wrench`` (6,) and the
