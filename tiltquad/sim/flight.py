@@ -146,6 +146,8 @@ class QpAllocation:
         self._n = n
         self._state = np.zeros(1, dtype=ALLOC_STATE)
         self._state["lift"] = int(getattr(allocator, "lift_floor", None) is not None)
+        # Each field as a view of one element (faster to read and write than the record's).
+        self._field = {name: self._state[name] for name in ALLOC_STATE.names}
         if not callable(getattr(allocator, "allocate", None)):
             raise TypeError(f"allocator must be a tiltquad.allocation.Allocator (or have its "
                             f"allocate method), got {type(allocator).__name__}")
@@ -195,10 +197,10 @@ class QpAllocation:
 
     def previous_answer(self) -> Any:
         """The last answer, made here or in the loop (None before the first)."""
-        st = self._state[0]
-        if not st["has_prev"]:
+        f = self._field
+        if not f["has_prev"][0]:
             return None
-        return self._kernel_answer() if st["by_kernel"] else self.previous
+        return self._kernel_answer() if f["by_kernel"][0] else self.previous
 
     def set_failed(self, failed: frozenset[int]) -> None:
         """A new set of failed rotors from now on: the last answer is kept as an
@@ -215,25 +217,24 @@ class QpAllocation:
                                            prev_big=np.zeros(rows))
 
     def _answer(self, k: int) -> None:
-        ak, n = self.kernel, self._n
-        st = self._state[0]
+        ak, n, f = self.kernel, self._n, self._field
         previous = self.previous_answer()
-        up = ak.up.copy() if st["lift"] else None
-        code = int(st["layer1"])
+        up = ak.up.copy() if f["lift"][0] else None
+        code = int(f["layer1"][0])
         if code < 0 or not self._takes_layer1:  # no layer 1 in the loop, or not taken
             answer = self.allocator.allocate(ak.demand.copy(), previous, self.failed, up=up)
         else:  # layer 1, evaluated by the loop: not made again
-            layer1 = (code, float(st["layer1_value"]), ak.big.copy(), ak.cur.copy())
+            layer1 = (code, float(f["layer1_value"][0]), ak.big.copy(), ak.cur.copy())
             answer = self.allocator.allocate(ak.demand.copy(), previous, self.failed, up=up,
                                              layer1=layer1)
         ak.cur[:n], ak.cur[n:2 * n] = answer.thrust, answer.rotor_speed
         ak.cur[2 * n:3 * n], ak.cur[3 * n:] = answer.servo, answer.push
         ak.achieved[:] = answer.achieved
         ak.residual[:] = answer.residual
-        st["margin"] = answer.margin
-        st["feasible"] = int(answer.feasible)
-        st["unmet"] = _UNMET.get(getattr(answer, "unmet", ""), 0)
-        if not answer.feasible and not st["saturated"]:
+        f["margin"][0] = answer.margin
+        f["feasible"][0] = answer.feasible
+        f["unmet"][0] = _UNMET.get(getattr(answer, "unmet", ""), 0)
+        if not answer.feasible and not f["saturated"][0]:
             self.texts[k] = _saturation_text(answer)
         self.previous = answer
 
