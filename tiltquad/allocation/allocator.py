@@ -269,8 +269,8 @@ class Allocator:
                 it.
             layer1: layer 1's result for this demand, ``previous`` and rotor set when the
                 caller made it already (the flight loop, `tiltquad.allocation.pinv.alloc_pinv`
-                on `fast_path`): (code, value, big, cmd), the arrays the answer's own (not
-                written by the caller afterwards). None: layer 1 is evaluated here.
+                on `fast_path`): (code, value, big, cmd); the arrays become the answer's (the
+                caller does not write them afterwards). None: layer 1 is evaluated here.
 
         Returns:
             An :class:`Allocation`; its commands are always finite and within limits.

@@ -42,8 +42,8 @@ ALLOC_STATE = np.dtype([
     ("changes", "i8"),    # verdict changes so far
     ("unmet", "i8"),      # the last answer's `Allocation.unmet` (code of
                           # `tiltquad.resilience.governor.UNMET_CODES`)
-    ("layer1", "i8"),     # layer 1's code for this step's demand (-1: not evaluated); the
-    ("layer1_value", "f8"),  # Python allocator takes it and its value, ``big`` and ``cur``
+    ("layer1", "i8"),     # layer 1's code for this step's demand (-1: not evaluated)
+    ("layer1_value", "f8"),  # and its value: the Python allocator takes them (no second call)
 ])
 
 
