@@ -507,15 +507,13 @@ def _anc_network(v, net, s, w, gain, c, out):
     """S = S(v) into s, the estimate W^T S into out, then the sigma-modification step of W
     ((49), (50)); out gets |W| after the step (and NaN for |L|: ANC has none)."""
     rbf_bank(v, net, s)
-    est = np.empty(3)
-    _kernels.sigma_mod_step(w, s, out[OUT_ERR2:OUT_ERR2 + 3], gain, c, est)
-    for i in range(3):
-        out[OUT_EST + i] = est[i]
+    _kernels.sigma_mod_step(w, s, out[OUT_ERR2:OUT_ERR2 + 3], gain, c,
+                            out[OUT_EST:OUT_EST + 3])
     out[OUT_WNORM] = _frobenius(w)
     out[OUT_LNORM] = np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # allocates; its callers count no references
 def anc_rot_step(st, eta, eta_dot, rp, rv, ra):
     """(49): alpha1 = eta_d_dot - K1 z1, tau = -K3 z2 - z1 - W^T S13, tau_b = R1^-T tau, then
     dW = Gamma (S13 z2^T - c W) (one Euler step). The net reads S13's inputs from
@@ -525,15 +523,14 @@ def anc_rot_step(st, eta, eta_dot, rp, rv, ra):
     backstep(eta, eta_dot, rp, rv, ra, core, False)
     _anc_network(_rotational_inputs(eta, eta_dot, out), st.net, st.s13, st.w13, st.gain,
                  st.c, out)
-    tau = np.empty(3)
+    k = core.k
     for i in range(3):
-        tau[i] = -core.k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - out[OUT_EST + i]
-        out[OUT_GEN + i] = tau[i]
-    frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
+        out[OUT_GEN + i] = -k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - out[OUT_EST + i]
+    frames.body_torque_into(eta, out[OUT_GEN:OUT_GEN + 3], out[OUT_CMD:OUT_CMD + 3])
     core.mem[HAS_PREV] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=True)  # allocates; its callers count no references
 def anc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     """(50): alpha2 = xi_d_dot - K1 e1, u = m_v R_E2B (-K3 e2 - e1 - F_g/m_v - W^T S2), then
     dW = Gamma (S2 e2^T - c W). Writes ``out``."""
@@ -545,14 +542,14 @@ def anc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
         v[i] = abs(xi_dot[i]) * xi_dot[i]
         v[3 + i] = out[OUT_ALPHA_DOT + i]
     _anc_network(v, st.net, st.s2, st.w, st.gain, st.c, out)
-    vv = np.empty(3)
-    for i in range(3):
-        vv[i] = -core.k[2, i] * out[OUT_ERR2 + i] - out[OUT_ERR + i] - st.grav[i] \
-            - out[OUT_EST + i]
+    k, g = core.k, st.grav
+    v0 = -k[2, 0] * out[OUT_ERR2] - out[OUT_ERR] - g[0] - out[OUT_EST]
+    v1 = -k[2, 1] * out[OUT_ERR2 + 1] - out[OUT_ERR + 1] - g[1] - out[OUT_EST + 1]
+    v2 = -k[2, 2] * out[OUT_ERR2 + 2] - out[OUT_ERR + 2] - g[2] - out[OUT_EST + 2]
     r = np.empty((3, 3))
     frames.rot_e2b_into(eta, r)
     for i in range(3):
-        ui = st.mass * (r[i, 0] * vv[0] + r[i, 1] * vv[1] + r[i, 2] * vv[2])
+        ui = st.mass * (r[i, 0] * v0 + r[i, 1] * v1 + r[i, 2] * v2)
         out[OUT_CMD + i] = ui
         out[OUT_GEN + i] = ui
     core.mem[HAS_PREV] = 1.0
@@ -586,10 +583,25 @@ def _is(x, cls):
     return getattr(x, "instance_class", None) is cls
 
 
+# `sixdof_update` and the dispatch below count no references (``_nrt=False``): numba would
+# otherwise increment and decrement the count of every array of the controller's state at
+# each call (docs/flight-loop.md, "Speed"). The subsystem steps allocate: they are compiled
+# with reference counting, the AFTNC steps through these two.
+@njit(cache=True, _nrt=True)
+def _aftnc_rot_counted(st, eta, eta_dot, rp, rv, ra):
+    aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
+
+
+@njit(cache=True, _nrt=True)
+def _aftnc_tra_counted(st, xi, xi_dot, eta, rp, rv, ra):
+    aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra)
+
+
 @overload(rot_step)
 def _rot_step(st, eta, eta_dot, rp, rv, ra):
     if _is(st, AftncRot):
-        return lambda st, eta, eta_dot, rp, rv, ra: aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
+        return lambda st, eta, eta_dot, rp, rv, ra: _aftnc_rot_counted(st, eta, eta_dot, rp, rv,
+                                                                       ra)
     if _is(st, AncRot):
         return lambda st, eta, eta_dot, rp, rv, ra: anc_rot_step(st, eta, eta_dot, rp, rv, ra)
 
@@ -597,8 +609,8 @@ def _rot_step(st, eta, eta_dot, rp, rv, ra):
 @overload(tra_step)
 def _tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     if _is(st, AftncTra):
-        return lambda st, xi, xi_dot, eta, rp, rv, ra: aftnc_tra_step(st, xi, xi_dot, eta, rp,
-                                                                       rv, ra)
+        return lambda st, xi, xi_dot, eta, rp, rv, ra: _aftnc_tra_counted(st, xi, xi_dot, eta,
+                                                                           rp, rv, ra)
     if _is(st, AncTra):
         return lambda st, xi, xi_dot, eta, rp, rv, ra: anc_tra_step(st, xi, xi_dot, eta, rp,
                                                                      rv, ra)
@@ -631,7 +643,7 @@ def _applied_force(st, force_b):
         return lambda st, force_b: None
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # no reference counting (see `_aftnc_rot_counted`)
 def sixdof_update(ck, seen, ref, wrench, signals):
     """One 6-DOF step from the measured state vector ``seen`` (15,) and the reference row
     ``ref`` (2, 3, 3): both subsystems, the wrench [u; tau_b] into ``wrench`` (6,) and the
