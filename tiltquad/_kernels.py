@@ -51,7 +51,8 @@ class LowRankViews(NamedTuple):
 
     Fields: u (n, h) the orthonormal rows U; m (n, n) the core M / sigma; hq (3, n)
     H = U Q / sigma; g (3, n) G = U W; omega (3, n) Omega of W_hat = W + U^T Omega; ell (3, n)
-    U L; qp (3, h) Q_perp / sigma; wt (3, h) W; work (2, h) scratch; qsq (3,)
+    U L; qp (3, h) Q_perp / sigma; wt (3, h) W; work (3, h) scratch; qw (6, h) the rows of
+    qp and wt together; qsq (3,)
     |Q_perp_i|^2 / sigma^2; scal (3,) [r, sigma, |W|^2]; norms (3,) |L_i| of the last update;
     a, w the decay of P_{k+1} = a P_k + w s s^T; max_rank R; rtol the drop tolerance
     (relative to tr M).
@@ -66,6 +67,7 @@ class LowRankViews(NamedTuple):
     qp: np.ndarray
     wt: np.ndarray
     work: np.ndarray
+    qw: np.ndarray
     qsq: np.ndarray
     scal: np.ndarray
     norms: np.ndarray
@@ -77,12 +79,12 @@ class LowRankViews(NamedTuple):
 
 def lowrank_buffers(size: int, max_rank: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The three zeroed buffers of a `LowRankState` for regressors of dimension ``size``:
-    rows (n + 8, h) = [U; Q_perp; W; work], core (n + 12, n) = [M; H; G; Omega; U L],
+    rows (n + 9, h) = [U; Q_perp; W; work], core (n + 12, n) = [M; H; G; Omega; U L],
     vec (9,) = [|Q_perp_i|^2; rank, sigma, |W|^2; |L_i|] with sigma = 1, n = max_rank + 1."""
     n = max_rank + 1
     vec = np.zeros(9)
     vec[4] = 1.0
-    return np.zeros((n + 8, size)), np.zeros((n + 12, n)), vec
+    return np.zeros((n + 9, size)), np.zeros((n + 12, n)), vec
 
 
 @njit(cache=True)
@@ -91,7 +93,8 @@ def lowrank_views(rows, core, vec, a, w, max_rank, rtol):
     n = core.shape[1]
     return LowRankViews(rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6],
                         core[n + 6:n + 9], core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6],
-                        rows[n + 6:n + 8], vec[0:3], vec[3:6], vec[6:9], a, w, max_rank, rtol)
+                        rows[n + 6:n + 9], rows[n:n + 6], vec[0:3], vec[3:6], vec[6:9], a, w,
+                        max_rank, rtol)
 
 
 #: Inverse-iteration sweeps of `_weakest` (two: the residual is then at round-off of the
@@ -182,6 +185,90 @@ def _vdot4(typingctx, u0, u1, u2, u3, x):
 
 
 @njit(cache=True)
+def gs_pass(u, r, coef, x, out, b2, rb2, dots):
+    """out = x - U[:r]^T coef (U = u, rows; `_rows_axpy`), then the dot products
+    dots[:r] = U[:r] out, dots[r:r + rb2] = b2[:rb2] out (`_rows_dot`) and
+    dots[r + rb2] = |out|^2. out must not alias u or b2."""
+    copy_into(out, x)
+    _rows_axpy(u, r, coef, -1.0, out)
+    _rows_dot(u, r, 0, x.shape[0], out, dots)
+    _rows_dot(b2, rb2, 0, x.shape[0], out, dots[r:])
+    dots[r + rb2] = _dot(out, out)
+
+
+@njit(cache=True)
+def append_pass(u, r, c2, inv_rho, v, nref, bc, yv1, yv2, qw, fc, t):
+    """Append a row to U and drop ``nref`` (0, 1 or 2) directions, for `_update`: with
+    t = U[:r]^T c2 (the old rows; t (h,) is scratch), the new row un = (v - t) inv_rho; the
+    old rows and the new one (row r) become u_k - bc[0, k] yv1 - bc[1, k] yv2 (the
+    Householder reflections as rank-one updates; the old rows are written only when
+    nref > 0, and yv2 is read only when nref = 2); then, with xa = row r and xb = row r - 1
+    as now stored, qw[i] += fc[i, 0] un + fc[i, 1] xa + fc[i, 2] xb for the six rows of qw
+    (fc[3:, 0] = 0: the last three rows, W, take no un; without drops they are not touched).
+    One read (and, with reflections, one write) of each row, four rows a pass over t;
+    elementwise loops (they vectorise without reordering any sum)."""
+    h = v.shape[0]
+    t[:] = 0.0
+    if nref == 0:
+        _rows_axpy(u, r, c2, 1.0, t)
+    else:
+        k = 0
+        while nref == 1 and k + 4 <= r:
+            u0, u1, u2, u3 = u[k], u[k + 1], u[k + 2], u[k + 3]
+            c0, c1, c2_, c3 = c2[k], c2[k + 1], c2[k + 2], c2[k + 3]
+            b0, b1, b2, b3 = bc[0, k], bc[0, k + 1], bc[0, k + 2], bc[0, k + 3]
+            for j in range(h):
+                x0, x1, x2, x3, y = u0[j], u1[j], u2[j], u3[j], yv1[j]
+                t[j] += (c0 * x0 + c1 * x1) + (c2_ * x2 + c3 * x3)
+                u0[j] = x0 - b0 * y
+                u1[j] = x1 - b1 * y
+                u2[j] = x2 - b2 * y
+                u3[j] = x3 - b3 * y
+            k += 4
+        while k < r:
+            uk, ck, b0, b1 = u[k], c2[k], bc[0, k], bc[1, k]
+            if nref == 1:
+                for j in range(h):
+                    x = uk[j]
+                    t[j] += ck * x
+                    uk[j] = x - b0 * yv1[j]
+            else:
+                for j in range(h):
+                    x = uk[j]
+                    t[j] += ck * x
+                    uk[j] = (x - b0 * yv1[j]) - b1 * yv2[j]
+            k += 1
+    ur = u[r]
+    b0, b1 = bc[0, r], bc[1, r]
+    if nref == 0:
+        for j in range(h):
+            un = (v[j] - t[j]) * inv_rho
+            ur[j] = un
+        for i in range(3):
+            qi, f0 = qw[i], fc[i, 0]
+            for j in range(h):
+                qi[j] += f0 * ur[j]
+        return
+    for j in range(h):
+        un = (v[j] - t[j]) * inv_rho
+        t[j] = un
+        ur[j] = (un - b0 * yv1[j]) - b1 * yv2[j] if nref == 2 else un - b0 * yv1[j]
+    xb = u[r - 1] if r > 0 else ur
+    for i in range(6):
+        qi, f0, f1, f2 = qw[i], fc[i, 0], fc[i, 1], fc[i, 2]
+        if nref == 1:
+            if i < 3:
+                for j in range(h):
+                    qi[j] = (qi[j] + f0 * t[j]) + f1 * ur[j]
+            else:
+                for j in range(h):
+                    qi[j] += f1 * ur[j]
+        else:
+            for j in range(h):
+                qi[j] = ((qi[j] + f0 * t[j]) + f1 * ur[j]) + f2 * xb[j]
+
+
+@njit(cache=True)
 def _dot(x, y):
     """x . y for two contiguous 1-D arrays of one length, in a fixed order (`_lane_dots`):
     without fastmath LLVM does not vectorise a reduction, so the lanes are explicit."""
@@ -256,17 +343,19 @@ def _weakest(m, n, shift, chol, q):
     with (M + shift I), factorised by Cholesky with its pivots floored at ``shift`` (M is
     numerically singular), started from the vector of ones. Returns |M q| (the residual that
     decides the drop). chol: (n, n) scratch."""
+    inv_d = np.empty(n)  # 1 / chol[j, j]: products instead of divisions in the loops
     for j in range(n):
         d = m[j, j] + shift
         for k in range(j):
             d -= chol[j, k] * chol[j, k]
         d = math.sqrt(max(d, shift))
         chol[j, j] = d
+        inv_d[j] = 1.0 / d
         for i in range(j + 1, n):
             acc = m[i, j]
             for k in range(j):
                 acc -= chol[i, k] * chol[j, k]
-            chol[i, j] = acc / d
+            chol[i, j] = acc * inv_d[j]
     for i in range(n):
         q[i] = 1.0
     for _ in range(WEAKEST_SWEEPS):
@@ -274,13 +363,13 @@ def _weakest(m, n, shift, chol, q):
             acc = q[i]
             for k in range(i):
                 acc -= chol[i, k] * q[k]
-            q[i] = acc / chol[i, i]
+            q[i] = acc * inv_d[i]
         _normalise(q, n)
         for i in range(n - 1, -1, -1):  # L^T q = z
             acc = q[i]
             for k in range(i + 1, n):
                 acc -= chol[k, i] * q[k]
-            q[i] = acc / chol[i, i]
+            q[i] = acc * inv_d[i]
         _normalise(q, n)
     res = 0.0
     for i in range(n):
@@ -309,7 +398,20 @@ def _drop(st, n, q, p, flush, slot):
     Omega and H coordinates move into W and Q_perp (so W_hat and Q stay exact; G needs no
     change: the kept rows are orthogonal to x): flush[0:3, slot] and flush[3:6, slot] get
     them for the caller's last pass. The caller sets the rank to n - 1."""
-    u, m, work = st.u, st.m, st.work
+    u = st.u
+    beta = _reflector(q, n, p)
+    yv = st.work[1]
+    yv[:] = 0.0
+    _rows_axpy(u, n, p, 1.0, yv)
+    for k in range(n):
+        _axpy(-beta * p[k], yv, u[k])
+    _reflect_core(st, n, p, beta, flush, slot)
+
+
+@njit(cache=True)
+def _reflector(q, n, p):
+    """The Householder vector p (n,) and beta of T = I - beta p p^T with T q = -+e_{n-1}
+    (q unit); returns beta."""
     sgn = 1.0 if q[n - 1] >= 0.0 else -1.0
     for k in range(n):
         p[k] = q[k]
@@ -317,12 +419,14 @@ def _drop(st, n, q, p, flush, slot):
     pp = 0.0
     for k in range(n):
         pp += p[k] * p[k]
-    beta = 2.0 / pp
-    yv = work[1]
-    yv[:] = 0.0
-    _rows_axpy(u, n, p, 1.0, yv)
-    for k in range(n):
-        _axpy(-beta * p[k], yv, u[k])
+    return 2.0 / pp
+
+
+@njit(cache=True)
+def _reflect_core(st, n, p, beta, flush, slot):
+    """The small part of `_drop` (all but the rows of U): M <- T M T, H, G, Omega <- (.) T,
+    and the dropped row's Omega and H coordinates into flush[:, slot]."""
+    m = st.m
     # M <- T M T = M - beta (p t^T + t p^T) + beta^2 (p . t) p p^T, t = M p
     t = np.empty(n)
     pt = 0.0
@@ -362,11 +466,21 @@ def _update(st, s, y):
 
     s (h,) is split by classical Gram-Schmidt, twice, into U^T c + v; v / |v| becomes row r
     of U (bordering M and H), or, when |v| <= 1e-12 |s|, joins Q_perp. Then up to
-    `MAX_DROPS` directions are dropped (`_drop`): the weakest direction q of M (`_weakest`)
-    while |M q| <= rtol tr(M), and whenever the rank exceeds max_rank. Q is kept as
+    `MAX_DROPS` directions are dropped: the weakest direction q of M (`_weakest`) while
+    |M q| <= rtol tr(M), and whenever the rank exceeds max_rank. Q is kept as
     U^T H + Q_perp with Q_perp orthogonal to the rows of U, so that
     |L_i|^2 = sigma^2 (|(M~ (G + Omega))_i - H~_i|^2 + |Q_perp~_i|^2) costs O(r), and L itself
-    (h entries) is never formed."""
+    (h entries) is never formed.
+
+    Passes over the rows (when a row is appended, as in nearly every step): c = U s
+    (`_rows_dot`); v = s - U^T c with c2 = U v, |v|^2 and v's dot products with Q_perp and
+    W (`gs_pass`: the second Gram-Schmidt coefficients come from the same pass that forms
+    v); the reflections' vectors U^T p, one pass per dropped direction; and one last pass
+    (`append_pass`) that forms the new row (v - U^T c2) / |v - U^T c2|, applies the
+    reflections to the rows as rank-one updates and moves the new row's and the dropped
+    rows' coordinates into Q_perp and W. The new row's coordinates follow from the dot
+    products with v: Q_perp_i . u_new = (Q_perp_i . v) / rho (Q_perp is orthogonal to U),
+    W_i . u_new = (W_i . v - G_i . c2) / rho, rho^2 = |v|^2 - |c2|^2 (U orthonormal)."""
     u, m, hq, g, omega, qp, wt = st.u, st.m, st.hq, st.g, st.omega, st.qp, st.wt
     if st.scal[1] < 1e-100:
         _rescale(st)
@@ -377,38 +491,36 @@ def _update(st, s, y):
     norm_s = math.sqrt(_dot(s, s))
     if norm_s > 0.0:
         c = np.zeros(r + 1)
-        c2 = np.empty(r)
         v = st.work[0]
-        copy_into(v, s)
         _rows_dot(u, r, 0, h, s, c)
-        _rows_axpy(u, r, c, -1.0, v)
-        _rows_dot(u, r, 0, h, v, c2)  # the second pass keeps U orthonormal to round-off
-        _rows_axpy(u, r, c2, -1.0, v)
+        dots = np.empty(r + 7)
+        gs_pass(u, r, c, s, v, st.qw, 6, dots)
+        c2 = dots[:r]
+        cc = 0.0
         for k in range(r):
+            cc += c2[k] * c2[k]
             c[k] += c2[k]
-        rho = math.sqrt(_dot(v, v))
+        rho = math.sqrt(max(dots[r + 6] - cc, 0.0))
         append = rho > 1e-12 * norm_s
         d = np.zeros(3)  # the new row's coordinates of Q_perp, which loses them
         # flush[:, m]: Omega (rows 0-2) and H (rows 3-5) coordinates of the m-th dropped row
         flush = np.zeros((6, MAX_DROPS))
         inv_rho = 0.0
+        r0 = r
         if append:
-            ur = u[r]
             inv_rho = 1.0 / rho
-            for j in range(h):
-                ur[j] = v[j] * inv_rho
             c[r] = rho
-            dg = np.empty(6)  # Q_perp_i . u_new, W_i . u_new
-            _dots4(qp[0], qp[1], qp[2], wt[0], ur, dg, 0)
-            dg[4] = _dot(wt[1], ur)
-            dg[5] = _dot(wt[2], ur)
             for i in range(3):
-                d[i] = dg[i]
-                hq[i, r] = dg[i]
-                g[i, r] = dg[3 + i]
+                d[i] = dots[r + i] * inv_rho
+                acc = dots[r + 3 + i]
+                for k in range(r):
+                    acc -= g[i, k] * c2[k]
+                hq[i, r] = d[i]
+                g[i, r] = acc * inv_rho
                 omega[i, r] = 0.0
             r += 1
         else:  # the part of s off the factor joins Q_perp
+            _rows_axpy(u, r, c2, -1.0, v)
             for i in range(3):
                 _axpy(inv * y[i], v, qp[i])
         # [H; M] += w [y; c] c^T (bordered when a row was added)
@@ -419,8 +531,14 @@ def _update(st, s, y):
             for l in range(r):
                 m[l, k] += c[l] * ck
         # Drop the weakest directions while they are below rtol tr(M), and beyond max_rank.
-        # (r <= max_rank + 1 here, so a forced drop is the first one.)
+        # (r <= max_rank + 1 here, so a forced drop is the first one.) After an append the
+        # reflections of the rows are deferred to the last pass: bc[j] = beta_j p_j, and
+        # z[j] = T_1 ... T_{j-1} p_j is the combination of the rows (new row included) that
+        # the j-th reflection's rank-one update needs.
         drops = 0
+        bc = np.zeros((MAX_DROPS, r + 1))
+        z = np.zeros((MAX_DROPS, r + 1))
+        praw = np.zeros((MAX_DROPS, r + 1))
         while r > 0 and drops < MAX_DROPS:
             forced = r > st.max_rank
             tr = 0.0
@@ -436,35 +554,62 @@ def _update(st, s, y):
                 q[r - 1] = 1.0
             else:
                 break
-            _drop(st, r, q, np.empty(r), flush, drops)
+            pv = np.empty(r)
+            if append:
+                beta = _reflector(q, r, pv)
+                _reflect_core(st, r, pv, beta, flush, drops)
+                for k in range(r):
+                    bc[drops, k] = beta * pv[k]
+                    praw[drops, k] = z[drops, k] = pv[k]
+                for j in range(drops - 1, -1, -1):  # z <- T_j z, T_j = I - beta_j p_j p_j^T
+                    pz = 0.0
+                    for k in range(r0 + 1):
+                        pz += praw[j, k] * z[drops, k]
+                    for k in range(r0 + 1):
+                        z[drops, k] -= bc[j, k] * pz
+            else:
+                _drop(st, r, q, pv, flush, drops)
             r -= 1
             drops += 1
-        # Last pass over Q_perp and W: Q_perp -= d u_new (u_new = v / rho), the dropped rows
-        # x_m (rows r .. r + drops - 1 of u) into W and Q_perp. Q_perp was orthogonal to
-        # u_new and the x_m after the first step, and the x_m are orthonormal, so
-        # |Q_perp_i|^2 changes by -d_i^2 + sum_m H_i,x_m^2 (exact after the non-append
-        # path, which adds a v that is not orthogonal to Q_perp).
-        for i in range(3):
-            di = -d[i] * inv_rho
-            qpi, wti = qp[i], wt[i]
-            h0, o0 = flush[3 + i, 0], flush[i, 0]
-            h1, o1 = flush[3 + i, 1], flush[i, 1]
-            if drops == 0:
-                if append:
-                    _axpy(di, v, qpi)
-            elif drops == 1:
-                x0 = u[r]
-                for j in range(h):
-                    qpi[j] += di * v[j] + h0 * x0[j]
-                    wti[j] += o0 * x0[j]
-            else:
-                x0, x1 = u[r + 1], u[r]
-                for j in range(h):
-                    qpi[j] += di * v[j] + (h0 * x0[j] + h1 * x1[j])
-                    wti[j] += o0 * x0[j] + o1 * x1[j]
-            if append:
+        if append:
+            # The reflections' vectors U_ext^T z_j, with the new row (v - U^T c2) / rho.
+            yv1 = st.work[1]
+            yv2 = yv1 if drops < 2 else np.empty(h)
+            for j in range(drops):
+                yv = yv1 if j == 0 else yv2
+                yv[:] = 0.0
+                zn = z[j, r0] * inv_rho
+                coef = np.empty(r0)
+                for k in range(r0):
+                    coef[k] = z[j, k] - zn * c2[k]
+                _rows_axpy(u, r0, coef, 1.0, yv)
+                _axpy(zn, v, yv)
+            fc = np.zeros((6, 3))
+            for i in range(3):
+                fc[i, 0] = -d[i]
+                fc[i, 1], fc[i, 2] = flush[3 + i, 0], flush[3 + i, 1]
+                fc[3 + i, 1], fc[3 + i, 2] = flush[i, 0], flush[i, 1]
+            append_pass(u, r0, c2, inv_rho, v, drops, bc, yv1, yv2, st.qw, fc, st.work[2])
+            for i in range(3):
+                h0, h1 = flush[3 + i, 0], flush[3 + i, 1]
                 st.qsq[i] = max(st.qsq[i] - d[i] * d[i] + (h0 * h0 + h1 * h1), 0.0)
-            else:
+        else:
+            # Last pass over Q_perp and W: the dropped rows x_m (rows r .. r + drops - 1 of
+            # u) into W and Q_perp.
+            for i in range(3):
+                qpi, wti = qp[i], wt[i]
+                h0, o0 = flush[3 + i, 0], flush[i, 0]
+                h1, o1 = flush[3 + i, 1], flush[i, 1]
+                if drops == 1:
+                    x0 = u[r]
+                    for j in range(h):
+                        qpi[j] += h0 * x0[j]
+                        wti[j] += o0 * x0[j]
+                elif drops == 2:
+                    x0, x1 = u[r + 1], u[r]
+                    for j in range(h):
+                        qpi[j] += h0 * x0[j] + h1 * x1[j]
+                        wti[j] += o0 * x0[j] + o1 * x1[j]
                 st.qsq[i] = _dot(qpi, qpi)
     st.scal[0] = r
     st.scal[1] = sigma

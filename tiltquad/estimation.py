@@ -321,8 +321,8 @@ def _views(rows: np.ndarray, core: np.ndarray, vec: np.ndarray) -> tuple[np.ndar
     `_kernels.lowrank_views`)."""
     n = core.shape[1]
     return (rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6], core[n + 6:n + 9],
-            core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6], rows[n + 6:n + 8], vec[0:3],
-            vec[3:6], vec[6:9])
+            core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6], rows[n + 6:n + 9],
+            rows[n:n + 6], vec[0:3], vec[3:6], vec[6:9])
 
 
 def _row_norms(x: np.ndarray) -> np.ndarray:
