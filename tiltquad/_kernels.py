@@ -788,7 +788,12 @@ def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
     """The stacked Gaussian regressor of `tiltquad.rbf.RBFBank` into out (n,):
     x = (v[idx] - mid) * inv_half, block norms |x_k|^2 appended (xa), then
     out = exp(A xa + b) with A given transposed (a_t, (cols, n)) and, per column, the rows
-    [row_lo, row_hi) where it is non-zero (A is block diagonal: each network sees its inputs)."""
+    [row_lo, row_hi) where it is non-zero (A is block diagonal: each network sees its inputs,
+    inputs starts[k] .. starts[k + 1] - 1 and the norm column d + k, all over the same rows).
+
+    Per network: its rows of A xa + b summed four columns a pass (the products of a pass
+    added pairwise, then to the sum), then their exponentials (`vexp`) while they are in
+    the L1 cache."""
     d = idx.shape[0]
     nk = starts.shape[0]
     xa = np.zeros(d + nk)
@@ -800,19 +805,37 @@ def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
         for i in range(starts[k], end):
             acc += xa[i] * xa[i]
         xa[d + k] = acc
-    n = out.shape[0]
-    acc = b.copy()  # a local accumulator: no aliasing with a_t, so the loop vectorises
-    for col in range(a_t.shape[0]):
-        x = xa[col]
-        # Views of the column's non-zero rows, indexed from 0: with range(row_lo, row_hi) the
-        # index may be negative as far as numba knows, and its wraparound check stops LLVM
-        # vectorising the loop (3x slower loop, 1.7x slower kernel). Same sums, same order.
-        a_col = a_t[col, row_lo[col]:row_hi[col]]
-        acc_col = acc[row_lo[col]:row_hi[col]]
-        for j in range(a_col.shape[0]):
-            acc_col[j] += a_col[j] * x
-    for row in range(n):
-        out[row] = vexp(acc[row])  # vectorised (`vexp`)
+    acc = np.empty(out.shape[0])  # a local accumulator: no aliasing with a_t, so loops vectorise
+    cols = np.empty(d + 1, dtype=np.int64)
+    for k in range(nk):
+        end = starts[k + 1] if k + 1 < nk else d
+        nc = 0
+        for i in range(starts[k], end):
+            cols[nc] = i
+            nc += 1
+        cols[nc] = d + k
+        nc += 1
+        lo, hi = row_lo[d + k], row_hi[d + k]
+        # Views of the network's rows, indexed from 0: with range(lo, hi) the index may be
+        # negative as far as numba knows, and its wraparound check stops LLVM vectorising.
+        ak = acc[lo:hi]
+        copy_into(ak, b[lo:hi])
+        c = 0
+        while c + 4 <= nc:
+            a0, a1 = a_t[cols[c], lo:hi], a_t[cols[c + 1], lo:hi]
+            a2, a3 = a_t[cols[c + 2], lo:hi], a_t[cols[c + 3], lo:hi]
+            x0, x1, x2, x3 = xa[cols[c]], xa[cols[c + 1]], xa[cols[c + 2]], xa[cols[c + 3]]
+            for j in range(ak.shape[0]):
+                ak[j] += (a0[j] * x0 + a1[j] * x1) + (a2[j] * x2 + a3[j] * x3)
+            c += 4
+        while c < nc:
+            a0, x0 = a_t[cols[c], lo:hi], xa[cols[c]]
+            for j in range(ak.shape[0]):
+                ak[j] += a0[j] * x0
+            c += 1
+        ok = out[lo:hi]
+        for j in range(ak.shape[0]):
+            ok[j] = vexp(ak[j])  # vectorised (`vexp`)
 
 
 @njit(cache=True)
