@@ -1,13 +1,21 @@
 """The estimation-error-based scheme of Sect. 3.2: filters, P/Q/L against their closed forms,
 and the fast (low-rank) scheme against the dense oracle on a real closed-loop run."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from tiltquad import _kernels
 from tiltquad.control import make_controller
-from tiltquad.estimation import RANK_RTOL, DenseScheme, FirstOrderFilter, LowRankScheme
+from tiltquad.estimation import (
+    MAX_RANK,
+    RANK_RTOL,
+    DenseScheme,
+    FirstOrderFilter,
+    LowRankScheme,
+)
 from tiltquad.plants import PaperPlant
 from tiltquad.references import PAPER_REFERENCE
 from tiltquad.state import VehicleParams
@@ -44,9 +52,10 @@ def test_p_and_q_match_the_integral_for_constant_regressor(cls):
     assert exc.lambda_max == pytest.approx(factor * s @ s, rel=1e-12)
 
 
-def _record_run(steps: int, subsystem: str = "rotational"):
+def _record_run(steps: int, subsystem: str = "rotational", noise: float = 0.0):
     """Fly AFTNC with the fast scheme on the paper plant and record every call the
-    scheme of ``subsystem`` receives."""
+    scheme of ``subsystem`` receives; ``noise`` (rad and m, standard deviation) is added to
+    the measured attitude and position."""
     plant = PaperPlant(PARAMS)
     ctrl = make_controller("aftnc", PARAMS, dt=plant.dt)
     sub = getattr(ctrl, subsystem)
@@ -65,9 +74,46 @@ def _record_run(steps: int, subsystem: str = "rotational"):
 
     scheme.update, scheme.estimate_then_adapt = rec_update, rec_adapt
     state = plant.state
+    rng = np.random.default_rng(4)
     for _ in range(steps):
-        state = plant.step(ctrl.update(state, PAPER_REFERENCE).wrench)
+        seen = state
+        if noise:
+            seen = dataclasses.replace(state, eta=state.eta + rng.normal(0.0, noise, 3),
+                                       xi=state.xi + rng.normal(0.0, noise, 3))
+        state = plant.step(ctrl.update(seen, PAPER_REFERENCE).wrench)
     return calls, scheme.size
+
+
+def _replay(calls, fast, dense):
+    """Feed the recorded calls to both schemes; returns the worst relative differences of L
+    and W_hat (max-norm, relative to the dense one's largest entry) and the largest rank."""
+    worst_l = worst_w = 0.0
+    top = 0
+    for call in calls:
+        if call[0] == "update":
+            lf, ld = fast.update(*call[1:]), dense.update(*call[1:])
+            top = max(top, fast.rank)
+            worst_l = max(worst_l, np.abs(lf - ld).max() / max(np.abs(ld).max(), 1e-300))
+        else:
+            fast.estimate_then_adapt(*call[1:])
+            dense.estimate_then_adapt(*call[1:])
+            wd = dense.weights
+            worst_w = max(worst_w, np.abs(fast.weights - wd).max() / np.abs(wd).max())
+    return worst_l, worst_w, top
+
+
+def test_fast_scheme_matches_dense_under_sensor_noise():
+    # Noisy measurements excite more directions than MAX_RANK keeps: the factor sits at the
+    # cap and drops its weakest direction whatever its size, every step. The dropped
+    # directions carry too little of L for the oracle's tolerance to see (0.3 s of the
+    # paper's flight with 0.002 rad / 0.002 m of noise).
+    calls, size = _record_run(300, "rotational", noise=0.002)
+    fast, dense = LowRankScheme(size, 100.0, 1e-3), DenseScheme(size, 100.0, 1e-3)
+    worst_l, worst_w, top = _replay(calls, fast, dense)
+    assert top == MAX_RANK
+    assert worst_l < 1e-9, worst_l
+    assert worst_w < 1e-9, worst_w
+    assert fast.orthonormality_error() < 1e-12
 
 
 @pytest.mark.parametrize("subsystem", ["rotational", "translational"])
@@ -170,3 +216,39 @@ def test_max_rank_keeps_the_strongest_directions():
     # The dropped part of P is lam[-5] (about 3e-9 of lam_max); the fast P must be the best
     # rank-4 one far more closely than that (dropping any other direction misses by >= 0.03).
     np.testing.assert_allclose(fast.dense_p(), best4, atol=1e-3 * lam[-5])
+
+
+@pytest.mark.parametrize("h", [1536, 125, 7])
+@pytest.mark.parametrize("r", [0, 1, 5, 21])
+def test_row_passes_match_numpy(h, r):
+    """The low-rank update's two multi-row passes (`_kernels.gs_pass`, `_kernels.append_pass`)
+    against their numpy formulas, with rows not orthonormal (no identity is assumed)."""
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(22, h))
+    c, x, qw = rng.normal(size=22), rng.normal(size=h), rng.normal(size=(6, h))
+    out, dots = np.empty(h), np.empty(r + 7)
+    _kernels.gs_pass(u, r, c, x, out, qw, 6, dots)
+    y = x - u[:r].T @ c[:r]
+    np.testing.assert_allclose(out, y, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dots, np.concatenate([u[:r] @ y, qw @ y, [y @ y]]),
+                               rtol=1e-12, atol=1e-10)
+    for nref in (0, 1, 2) if r else (0, 1):
+        uu, qq = u.copy(), qw.copy()
+        v, c2, y1, y2 = (rng.normal(size=h), rng.normal(size=22), rng.normal(size=h),
+                         rng.normal(size=h))
+        bc = np.zeros((2, 22))
+        bc[:nref, :r + 1] = rng.normal(size=(nref, r + 1))
+        fc = rng.normal(size=(6, 3))
+        fc[3:, 0] = 0.0  # the W rows take no part of the new row
+        fc[:, nref + 1:] = 0.0  # no dropped rows beyond nref
+        _kernels.append_pass(uu, r, c2, 0.37, v, nref, bc, y1, y2, qq, fc, np.empty(h))
+        new_row = (v - u[:r].T @ c2[:r]) * 0.37
+        rows = np.vstack([u[:r], new_row]) - np.outer(bc[0, :r + 1], y1) - np.outer(
+            bc[1, :r + 1], y2 if nref == 2 else y1)
+        expected = u.copy()
+        expected[:r + 1] = rows if nref else np.vstack([u[:r], new_row])
+        np.testing.assert_allclose(uu, expected, rtol=1e-12, atol=1e-11)
+        xa, xb = expected[r], expected[max(r - 1, 0)]
+        np.testing.assert_allclose(
+            qq, qw + np.outer(fc[:, 0], new_row) + np.outer(fc[:, 1], xa)
+            + np.outer(fc[:, 2], xb), rtol=1e-12, atol=1e-11)
