@@ -339,6 +339,106 @@ def bench_breakdown(duration: float, repeats: int = 3) -> None:
               f"{us['physics']:5.1f} "
               f"(bare mj_step, no contact detection, {us['mj_step']:.1f}) + the rest "
               f"{rest:5.1f}")
+        if name == "aftnc":
+            parts = _aftnc_parts(plant.params, seen, refs, repeats)
+            print("       of the controller: " + ", ".join(
+                f"{label} {value:.1f}" for label, value in parts.items()) + " us")
+
+
+def _aftnc_parts(params, seen, refs, repeats):
+    """us/step of AFTNC's hot parts over a flight's measured states (medians of
+    ``repeats``): each subsystem's estimation scheme (update and adaptive step) and RBF
+    regressor, replayed on its own from the inputs the controller saw. A first compiled
+    pass runs the controller's steps as `tiltquad.control._fused.aftnc_rot_step` and
+    `aftnc_tra_step` do, recording those inputs."""
+    from collections import namedtuple
+
+    from numba import njit
+
+    from tiltquad import _kernels
+    from tiltquad.control import _fused
+    from tiltquad.rbf import rbf_bank
+
+    lo_err, lo_est = _fused.OUT_ERR2, _fused.OUT_EST
+
+    @njit
+    def step(sc, ad, pre, s_f, y, s_bar, b0, est):
+        _kernels.lowrank_update(sc, s_f, y)
+        out = pre.core.out
+        _kernels.lowrank_adapt(sc, s_bar, b0, out[lo_err:lo_err + 3], ad.gain, ad.c, ad.eps,
+                               est)
+        for i in range(3):
+            out[lo_est + i] = est[i]
+        _fused._scheme_norms(sc, out)
+
+    @njit
+    def record(ck, seen, refs, rec):
+        rot, tra = ck.rot, ck.tra
+        est = np.empty(3)
+        for k in range(seen.shape[0]):
+            eta, eta_dot, xi, xi_dot = seen[k, 6:9], seen[k, 9:12], seen[k, 0:3], seen[k, 3:6]
+            p = rot.pre
+            _fused.aftnc_rot_pre(p, eta, eta_dot, refs[k, 0, 0], refs[k, 0, 1], refs[k, 0, 2])
+            rec.v_rot[k] = _fused._rotational_inputs(eta, eta_dot, p.core.out)
+            rec.s_rot[k], rec.y_rot[k] = p.s1f, p.ftau_x
+            rec.e_rot[k] = p.core.out[lo_err:lo_err + 3]
+            b0 = rot.adapt.b0
+            rec.sb_rot[k] = p.s1[b0:]
+            step(rot.scheme, rot.adapt, p, p.s1f, p.ftau_x, p.s1[b0:], b0, est)
+            _fused.aftnc_rot_post(p, eta)
+            q = tra.pre
+            _fused.aftnc_tra_pre(q, xi, xi_dot, eta, refs[k, 1, 0], refs[k, 1, 1], refs[k, 1, 2])
+            for i in range(3):
+                rec.v_tra[k, i] = abs(xi_dot[i]) * xi_dot[i]
+                rec.v_tra[k, 3 + i] = q.core.out[_fused.OUT_ALPHA_DOT + i]
+            rec.s_tra[k], rec.y_tra[k], rec.sb_tra[k] = q.fs_x, q.target, q.s2
+            rec.e_tra[k] = q.core.out[lo_err:lo_err + 3]
+            step(tra.scheme, tra.adapt, q, q.fs_x, q.target, q.s2, 0, est)
+            _fused.aftnc_tra_post(q)
+
+    @njit
+    def schemes(sc, s_f, y, s_bar, e, b0, gain, c, eps):
+        est = np.empty(3)
+        for k in range(s_f.shape[0]):
+            _kernels.lowrank_update(sc, s_f[k], y[k])
+            _kernels.lowrank_adapt(sc, s_bar[k], b0, e[k], gain, c, eps, est)
+
+    @njit
+    def banks(net, v, out):
+        for k in range(v.shape[0]):
+            rbf_bank(v[k], net, out)
+
+    ctrl = make_controller("aftnc", params)
+    ctrl.reset()
+    n, h1, h2 = seen.shape[0], ctrl.rotational.scheme.size, ctrl.translational.scheme.size
+    b0 = ctrl.kernel.rot.adapt.b0
+    shapes = dict(v_rot=14, s_rot=h1, y_rot=3, sb_rot=h1 - b0, e_rot=3, v_tra=6, s_tra=h2,
+                  y_tra=3, sb_tra=h2, e_tra=3)
+    rec = namedtuple("Recorded", list(shapes))(*(np.zeros((n, w)) for w in shapes.values()))
+    record(ctrl.kernel, seen, refs, rec)
+    times = {"rotational scheme": [], "rotational RBF bank": [], "translational scheme": [],
+             "translational RBF": []}
+    for _ in range(repeats):
+        for label, s_f, y, s_bar, e, first in (
+                ("rotational", rec.s_rot, rec.y_rot, rec.sb_rot, rec.e_rot, b0),
+                ("translational", rec.s_tra, rec.y_tra, rec.sb_tra, rec.e_tra, 0)):
+            for count in (2, n):  # compile, then time from a fresh scheme
+                fresh = make_controller("aftnc", params)
+                fresh.reset()
+                ad = (fresh.kernel.rot if label == "rotational" else fresh.kernel.tra).adapt
+                sc = getattr(fresh, label).scheme.kernel_state
+                t0 = time.perf_counter()
+                schemes(sc, s_f[:count], y[:count], s_bar[:count], e[:count], first, ad.gain,
+                        ad.c, ad.eps)
+            times[f"{label} scheme"].append((time.perf_counter() - t0) / n)
+        for label, net, v in (("rotational RBF bank", ctrl.rotational.bank, rec.v_rot),
+                              ("translational RBF", ctrl.translational.net, rec.v_tra)):
+            out = np.empty(net.size)
+            banks(net.kernel, v[:2], out)
+            t0 = time.perf_counter()
+            banks(net.kernel, v, out)
+            times[label].append((time.perf_counter() - t0) / n)
+    return {k: statistics.median(v) * 1e6 for k, v in times.items()}
 
 
 def _user_figure8():
