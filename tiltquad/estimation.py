@@ -37,7 +37,7 @@ M (r x r), and r only as large as P needs:
   from U moves into Q_perp, so Q stays exact). Then |L_i|^2 = |U L_i|^2 + |Q_perp_i|^2 costs
   O(r), and L itself (h entries) is never formed in flight; `leak` forms it on demand.
 
-A step so costs about six passes over the r rows of U instead of four h x h products (see
+A step so costs about five passes over the r rows of U instead of four h x h products (see
 docs/control.md). `DenseScheme` is the textbook form (P as an h x h array), the test oracle;
 both have one interface and agree to round-off while the numerical rank stays below
 `MAX_RANK`.
