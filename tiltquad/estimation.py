@@ -37,7 +37,7 @@ M (r x r), and r only as large as P needs:
   from U moves into Q_perp, so Q stays exact). Then |L_i|^2 = |U L_i|^2 + |Q_perp_i|^2 costs
   O(r), and L itself (h entries) is never formed in flight; `leak` forms it on demand.
 
-A step so costs about six passes over the r rows of U instead of four h x h products (see
+A step so costs about five passes over the r rows of U instead of four h x h products (see
 docs/control.md). `DenseScheme` is the textbook form (P as an h x h array), the test oracle;
 both have one interface and agree to round-off while the numerical rank stays below
 `MAX_RANK`.
@@ -321,8 +321,8 @@ def _views(rows: np.ndarray, core: np.ndarray, vec: np.ndarray) -> tuple[np.ndar
     `_kernels.lowrank_views`)."""
     n = core.shape[1]
     return (rows[:n], core[:n], core[n:n + 3], core[n + 3:n + 6], core[n + 6:n + 9],
-            core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6], rows[n + 6:n + 8], vec[0:3],
-            vec[3:6], vec[6:9])
+            core[n + 9:n + 12], rows[n:n + 3], rows[n + 3:n + 6], rows[n + 6:n + 9],
+            rows[n:n + 6], vec[0:3], vec[3:6], vec[6:9])
 
 
 def _row_norms(x: np.ndarray) -> np.ndarray:
