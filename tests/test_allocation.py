@@ -1510,13 +1510,18 @@ WEIGHTED_SLACK = 1e-2
 
 @pytest.mark.parametrize("failed", [(0,), (2,)], ids=["rotor1-failed", "rotor3-failed"])
 def test_failure_priorities_against_the_conic_oracle(model: mujoco.MjModel,
-                                                     failed: tuple[int, ...]) -> None:
+                                                     failed: tuple[int, ...],
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """With a rotor failed, saturated demands at random attitudes: the answer lifts at least
     L along up and meets the roll/pitch torque where it is attainable above that floor (to
     1e-6 N m), else misses it by at most the least possible (Clarabel) plus WEIGHTED_SLACK;
     ``unmet`` names the first part of the demand not met: roll_pitch where the oracle says it
     is out of reach by a clear margin, force or yaw (whichever the residual shows first)
     where it is attainable."""
+    from tiltquad.allocation import priority
+
+    # The strict priorities (b') / (c'); the trade (d') is tests/test_faults.py's.
+    monkeypatch.setattr(priority, "TRADE_WEIGHT", priority.ROLL_PITCH_WEIGHT)
     rng = np.random.default_rng(71 + sum(failed))
     allocator = Allocator(model, lift_floor=1.15 * WEIGHT)
     counts = {"roll_pitch": 0, "force": 0, "yaw": 0, "lift": 0}

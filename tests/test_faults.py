@@ -275,3 +275,89 @@ def test_aftnc_keeps_its_hover_through_a_known_rotor_failure():
     error = np.linalg.norm(log.xi - log.xi_d, axis=1)[after]
     assert error.max() < 0.25 * arm, error.max()
     assert np.abs(log.eta - log.eta_d)[after].max() < 0.2
+
+
+def test_trade_weight_and_force_clip():
+    """W_t of the failure priorities' trade QP (d'): TRADE_WEIGHT level, / cos^4 of the tilt,
+    the strict ROLL_PITCH_WEIGHT at most (and from tilts beyond 90 deg); the force clip keeps
+    the direction."""
+    from tiltquad import frames
+    from tiltquad.allocation import priority as pr
+
+    assert pr.trade_weight(None) == pr.TRADE_WEIGHT
+    assert pr.trade_weight(np.array([0.0, 0.0, 1.0])) == pytest.approx(pr.TRADE_WEIGHT)
+    for phi, theta in ((0.5, 0.0), (0.3, -0.6), (-0.9, -0.9)):
+        up = frames.rot_e2b(np.array([phi, theta, 0.7]))[:, 2]
+        c = math.cos(phi) * math.cos(theta)  # the up axis' body z
+        assert pr.trade_weight(up) == pytest.approx(pr.TRADE_WEIGHT / c ** 4, rel=1e-12)
+    for up in ([0.995, 0.0, 0.0999], [1.0, 0.0, 0.0], [0.0, 0.6, -0.8]):
+        assert pr.trade_weight(np.array(up)) == pr.ROLL_PITCH_WEIGHT
+    w = np.array([300.0, -400.0, 0.0, 0.1, 0.2, 0.3])
+    clipped = pr.clipped_force(w, 50.0)
+    assert np.linalg.norm(clipped[:3]) == pytest.approx(50.0, rel=1e-12)
+    assert clipped[:3] == pytest.approx(w[:3] / 10.0, rel=1e-12)
+    assert clipped[3:] == pytest.approx(w[3:], abs=0)
+    assert pr.clipped_force(w, 600.0) is w
+
+
+def _trade_cost(allocator, answer, wrench, up):
+    """The objective of QP (d') (tiltquad.allocation.priority) at an answer, without the
+    regularisation eps ||x||^2 (1e-6 N^2 per N^2 of thrust) and the continuity term."""
+    from tiltquad.allocation import priority as pr
+
+    a = allocator.wrench_matrix
+    w_t = pr.trade_weight(up)
+    u_c = pr.clipped_force(wrench, allocator._settings.tmax_sum)[:3]
+    ach = a @ answer.f.reshape(-1)
+    return 0.5 * (np.sum((ach[3:5] - wrench[3:5]) ** 2)
+                  + (np.sum((ach[:3] - u_c) ** 2)
+                     + pr.YAW_WEIGHT * (ach[5] - wrench[5]) ** 2) / w_t)
+
+
+@pytest.mark.parametrize("failed", [0, 2], ids=["rotor1-failed", "rotor3-failed"])
+def test_trade_gives_roll_pitch_torque_for_force(failed, monkeypatch):
+    """Saturated demands with a rotor failed, nearly level: the trade's answer is no worse in
+    its own objective than the strict priorities' answer (a point of the same feasible set:
+    the lift floor row and the rotors' limits; to the regularisation's scale), keeps the lift
+    floor, and where the strict answer meets the roll/pitch torque and gives up force, the
+    trade gives up less force for some roll/pitch torque; an attainable demand is met exactly
+    either way (the trade acts only when saturated)."""
+    from tiltquad.allocation import priority as pr
+
+    plant = MujocoPlant()
+    weight = plant.params.mass * float(np.linalg.norm(plant.params.gravity))
+    rng = np.random.default_rng(5 + failed)
+    traded = 0
+    for _ in range(40):
+        eta = np.array([*rng.uniform(-0.3, 0.3, size=2), rng.uniform(-3, 3)])
+        up = _up(eta)
+        wrench = np.concatenate([up * weight * 1.2 + rng.normal(size=3) * 12,
+                                 rng.normal(size=3) * 0.8])
+        trade = Allocator(plant.model, lift_floor=1.1 * weight).allocate(
+            wrench, failed={failed}, up=up)
+        with monkeypatch.context() as m:
+            m.setattr(pr, "TRADE_WEIGHT", pr.ROLL_PITCH_WEIGHT)
+            strict = Allocator(plant.model, lift_floor=1.1 * weight).allocate(
+                wrench, failed={failed}, up=up)
+        if strict.feasible:
+            assert trade.feasible
+            assert np.abs(trade.residual).max() < 1e-6
+            continue
+        alloc = Allocator(plant.model, lift_floor=1.1 * weight)
+        scale = 1e-6 * float(np.sum(strict.f ** 2)) + 1e-9
+        assert (_trade_cost(alloc, trade, wrench, up)
+                <= _trade_cost(alloc, strict, wrench, up) + scale)
+        lift = min(float(up @ wrench[:3]), 1.1 * weight)
+        assert float(up @ trade.achieved[:3]) >= min(lift, float(up @ strict.achieved[:3])) - 1e-6
+        f_strict = np.linalg.norm(strict.residual[:3])
+        if np.linalg.norm(strict.residual[3:5]) < 1e-6 and f_strict > 1.0:
+            assert np.linalg.norm(trade.residual[:3]) < f_strict
+            assert np.linalg.norm(trade.residual[3:5]) > 1e-4
+            traded += 1
+    assert traded >= 3
+
+
+def _up(eta):
+    from tiltquad import frames
+
+    return frames.rot_e2b(eta)[:, 2]

@@ -30,6 +30,24 @@ adds 1/2 (x - x_prev)^T M (x - x_prev), with weight 1 in (b') and 1/W in (c'). T
 says which part it could not meet (`Allocation.unmet`): ``lift`` (the floor is above the
 largest lift), ``roll_pitch``, ``force`` or ``yaw``.
 
+The trade (QP (d'), tried first; (b') / (c') only if DAQP fails on it): meeting the
+roll/pitch torque exactly costs the position force when the torque is only attainable by
+tilting the rotors (a failed rotor's weak axis: its torque is left to the reaction torques),
+and a flight that keeps trading the force away loses its position (docs/reliability.md, "What
+loses the flights"). So a saturated demand is allocated with a finite trade:
+
+    d'. trade:             min 1/2 ||A_xy x - tau_xy||^2
+                               + 1/(2 W_t) (||A_u x - u_c||^2 + Y (a_z x - tau_z)^2
+                                            + eps ||x||^2)
+
+with W_t = min(TRADE_WEIGHT / cos^4(gamma), ROLL_PITCH_WEIGHT), gamma the body's tilt from the
+world's up axis (cos gamma = the up axis' body z; level: 1 N m of roll/pitch error costs as
+much as 10 N of force), so the roll/pitch torque regains its strict priority as the vehicle
+tilts toward the Euler singularity and a tumble, and u_c the force demand clipped to the
+healthy rotors' summed largest thrust (a wound-up position demand, hundreds of newtons, would
+otherwise outweigh any torque error). Without an up axis gamma = 0. The continuity term
+weighs 1/W as in (c'). TRADE_WEIGHT >= ROLL_PITCH_WEIGHT: no trade (the strict priorities).
+
 (Strictly lexicographic levels, each an equality or a thin band at the value the level above
 reached, were tried: that value lies on the boundary of the attainable set, where DAQP called
 the next level infeasible in up to half of the saturated demands although the level above's
@@ -66,6 +84,12 @@ YAW_WEIGHT = 10.0  # Y: the yaw error's weight next to the force error's, (N / N
 CONT_WEIGHT_C = 1e-6
 #: W: the roll/pitch torque error's weight over the rest, (N / N m)^2.
 ROLL_PITCH_WEIGHT = 1e6
+#: W_t at level flight in the trade QP (d'), (N / N m)^2: 1 N m of roll/pitch torque error
+#: costs as much as 10 N of force error (a third of the weight of the vehicle); chosen on the
+#: fault table (docs/reliability.md: 30 and 300 lost more flights).
+TRADE_WEIGHT = 100.0
+#: The power of cos(tilt) W_t is divided by (docs/reliability.md: 2 and 8 measured too).
+TRADE_TILT_POWER = 4
 
 
 class PriorityQps:
@@ -74,7 +98,7 @@ class PriorityQps:
     coefficients and bound are written per call)."""
 
     __slots__ = ("first", "weighted", "h_first", "h_weighted", "q_first", "q_weighted",
-                 "e_first")
+                 "e_first", "trade", "h_rp", "h_rest", "q_rp", "q_rest")
 
     def __init__(self, problem: Problem) -> None:
         (_, _, _, g, g_upper, bound_lo, bound_hi, settings, bound_names,
@@ -101,6 +125,11 @@ class PriorityQps:
                         settings, list(bound_names), list(names))
         self.weighted = Qp(self.h_weighted, None, rows, upper, bound_lo, bound_hi, settings,
                            list(bound_names), list(names))
+        # QP (d'): H = h_rp + h_rest / W_t, q = q_rp @ w + (q_rest @ w_c) / W_t per call.
+        self.h_rp, self.h_rest = a_xy.T @ a_xy, rest
+        self.q_rp, self.q_rest = -(a_xy.T @ pick[3:5]), rest_q
+        self.trade = Qp(self.h_weighted, None, rows.copy(), upper.copy(), bound_lo, bound_hi,
+                        settings, list(bound_names), list(names))
 
 
 def workspaces(problem: Problem) -> PriorityQps:
@@ -111,14 +140,35 @@ def workspaces(problem: Problem) -> PriorityQps:
     return qps
 
 
+def trade_weight(up: np.ndarray | None) -> float:
+    """W_t of QP (d') (module docstring), (N / N m)^2, at the unit up axis ``up`` (body frame;
+    None: level)."""
+    if up is None:
+        return TRADE_WEIGHT
+    c = max(float(up[2]), 0.0)
+    if c ** TRADE_TILT_POWER * ROLL_PITCH_WEIGHT <= TRADE_WEIGHT:
+        return ROLL_PITCH_WEIGHT
+    return min(TRADE_WEIGHT / c ** TRADE_TILT_POWER, ROLL_PITCH_WEIGHT)
+
+
+def clipped_force(wq: np.ndarray, cap: float) -> np.ndarray:
+    """``wq`` (6,) with its force part scaled to a norm of at most ``cap`` (N)."""
+    norm = float(np.sqrt(wq[:3] @ wq[:3]))
+    if norm <= cap:
+        return wq
+    out = wq.copy()
+    out[:3] *= cap / norm
+    return out
+
+
 def prioritised(
     s: Settings, wq: np.ndarray, problem: Problem, up: np.ndarray | None,
     cont: Continuity | None,
 ) -> tuple[Answer | None, float]:
     """The priority answer (module docstring) for the demand ``wq`` (6,) (within the demand
     cap), the unit up axis ``up`` (body frame; None: no lift row) and the continuity term
-    ``cont`` (or None): QP (b') if the roll/pitch torque is attainable above the floor, else
-    QP (c'). Returns the answer (None if DAQP failed: not expected) and the lift target L
+    ``cont`` (or None): QP (d'); if DAQP fails on it, QP (b') if the roll/pitch torque is
+    attainable above the floor, else QP (c'). Returns the answer (None if DAQP failed: not expected) and the lift target L
     (-inf without a floor)."""
     qps = workspaces(problem)
     target = -INF
@@ -127,10 +177,19 @@ def prioritised(
         row = problem.a_u_t @ up
         top = lift_support(problem, up) - 1e-6 * s.tmax_sum
         target = min(float(wq[:3] @ up), s.lift_floor, top)
-    for qp in (qps.first, qps.weighted):
+    for qp in (qps.trade, qps.first, qps.weighted):
         if row is not None:
             qp.rows[qp.n_eq] = row
         qp.lower[qp.g_start] = target
+    if TRADE_WEIGHT < ROLL_PITCH_WEIGHT:
+        w_t = trade_weight(up)
+        h_d = qps.h_rp + qps.h_rest / w_t
+        q_d = qps.q_rp @ wq + (qps.q_rest @ clipped_force(wq, s.tmax_sum)) / w_t
+        if cont is not None:
+            h_d, q_d = h_d + CONT_WEIGHT_C * cont.m, q_d - CONT_WEIGHT_C * cont.lin
+        answer = qps.trade.solve_all(q_d, None, h_d)
+        if answer is not None:
+            return answer, target
     h_b, h_c = qps.h_first, qps.h_weighted
     q_b, q_c = qps.q_first @ wq, qps.q_weighted @ wq
     if cont is not None:
