@@ -260,13 +260,17 @@ def test_faults_command_writes_the_table(tmp_path, capsys):
     assert (out / "faults.png").stat().st_size > 0 and (out / "results.parquet").exists()
 
 
-def test_aftnc_keeps_its_hover_through_a_known_rotor_failure():
+def test_aftnc_keeps_its_hover_through_a_known_rotor_failure(monkeypatch):
     """Rotor 1 fails at 4 s of a hover (a failure time at which AFTNC without its roll/pitch
     anti-windup slid 0.6 m off within 0.8 s and 5-9 m later): with it the position error
     stays within a quarter of the rotor arm (the pivots' distance from the centre, read from
     the model) for the 2 s after the failure, and the attitude within 0.2 rad."""
+    from tiltquad.allocation import priority
     from tiltquad.model import rotor_geometry
 
+    # The anti-windup under the strict failure priorities (the flight it was measured on; with
+    # the roll/pitch-for-force trade docs/reliability.md gives its numbers).
+    monkeypatch.setattr(priority, "TRADE_WEIGHT", priority.ROLL_PITCH_WEIGHT)
     t_f = 4.0
     log, plant = _fly(t_f + 2.0, RotorFailure(1, t_f), reference=Hover(), governor=True)
     arm = float(np.linalg.norm(rotor_geometry(plant.model).position, axis=1).min())

@@ -168,8 +168,8 @@ def prioritised(
     """The priority answer (module docstring) for the demand ``wq`` (6,) (within the demand
     cap), the unit up axis ``up`` (body frame; None: no lift row) and the continuity term
     ``cont`` (or None): QP (d'); if DAQP fails on it, QP (b') if the roll/pitch torque is
-    attainable above the floor, else QP (c'). Returns the answer (None if DAQP failed: not expected) and the lift target L
-    (-inf without a floor)."""
+    attainable above the floor, else QP (c'). Returns the answer (None if DAQP failed: not
+    expected) and the lift target L (-inf without a floor)."""
     qps = workspaces(problem)
     target = -INF
     row = None
