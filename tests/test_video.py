@@ -181,8 +181,13 @@ def test_blueprint_shows_the_video_beside_the_scene(recorded):
 
 
 def test_without_video_nothing_is_paid(tmp_path):
+    # With MUJOCO_GL=egl (or osmesa) in the environment `import mujoco` itself loads its GL
+    # module: only what the flight adds to that counts.
     code = f"""
 import sys
+import mujoco
+WATCHED = ("av", "OpenGL", "mujoco.egl", "mujoco.osmesa")
+before = set(m for m in WATCHED if m in sys.modules)
 import numpy as np
 from tiltquad import video, rerun_log
 from tiltquad.control import make_controller
@@ -192,7 +197,7 @@ from tiltquad.sim import simulate
 params = vehicle_params(load_model())
 log = simulate(PaperPlant(params), make_controller("anc", params), 0.05)
 rerun_log.write_rrd(log, {str(tmp_path / 'plain.rrd')!r})
-print(sorted(m for m in ("av", "OpenGL", "mujoco.egl") if m in sys.modules))
+print(sorted(m for m in WATCHED if m in sys.modules and m not in before))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)
@@ -409,3 +414,74 @@ def test_logged_poses_are_mujocos(posed_flight):
     # Only the drawn geoms are there: no collision geoms, no floor.
     drawn = {e for e in static if e.count("/") == 4}
     assert len(drawn) == len(geoms)
+
+
+# --------------------------------------------------------------------------------------------
+# Fast quality: planes drawn as boxes, fewer facets
+
+
+TILTED_PLANE = """
+<mujoco>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.05"/>
+    <geom name="ramp" type="plane" size="2 3 0.1" pos="1 2 0.5" euler="0.3 -0.2 0.4"/>
+    <body pos="0 0 1"><freejoint/><geom name="ball" type="sphere" size="0.1"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _scene_of(model):
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    scene = mujoco.MjvScene(model, maxgeom=100)
+    camera = mujoco.MjvCamera()
+    mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), mujoco.MjvPerturb(), camera,
+                           mujoco.mjtCatBit.mjCAT_ALL, scene)
+    return scene
+
+
+def test_planes_are_drawn_as_boxes_whose_top_face_is_the_plane():
+    """`planes_as_boxes` (no GL needed): each plane becomes a box of the plane's half-sizes
+    (the given extent for an infinite one) and PLANE_BOX_THICKNESS, whose top face lies in
+    the plane with the same centre and orientation; other geoms are left as they were."""
+    model = mujoco.MjModel.from_xml_string(TILTED_PLANE)
+    before = _scene_of(model)
+    after = _scene_of(model)
+    video.planes_as_boxes(after, extent=50.0)
+    h = video.PLANE_BOX_THICKNESS
+    kinds = []
+    for i in range(before.ngeom):
+        g0, g1 = before.geoms[i], after.geoms[i]
+        mat = np.asarray(g0.mat, dtype=float).reshape(3, 3)
+        np.testing.assert_allclose(g1.mat, g0.mat)  # orientation unchanged
+        if g0.type != mujoco.mjtGeom.mjGEOM_PLANE:
+            assert g1.type == g0.type
+            np.testing.assert_allclose(g1.pos, g0.pos)
+            np.testing.assert_allclose(g1.size, g0.size)
+            continue
+        assert g1.type == mujoco.mjtGeom.mjGEOM_BOX
+        # The box's top face centre, pos + h n, is the plane's centre (float32 geometry).
+        top = np.asarray(g1.pos, dtype=float) + h * mat[:, 2]
+        np.testing.assert_allclose(top, g0.pos, atol=1e-6)
+        sx, sy = (float(v) for v in g0.size[:2])
+        expected = [sx if sx > 0 else 50.0, sy if sy > 0 else 50.0, h]
+        np.testing.assert_allclose(g1.size, expected, rtol=1e-6)
+        kinds.append("infinite" if sx <= 0 else "finite")
+    assert sorted(kinds) == ["finite", "infinite"]
+
+
+def test_fast_renderer_leaves_the_models_visual_settings(backend):
+    """The fast renderer builds its meshes with fewer facets and no multisampling, and the
+    caller's model keeps its own visual settings."""
+    plant = MujocoPlant()
+    q = plant.render_model.vis.quality
+    before = (q.offsamples, q.numslices, q.numstacks)
+    r = video.OffscreenRenderer(plant.render_model, *SIZE, quality="fast", backend=backend)
+    try:
+        image = r.render(plant.render_data())
+        assert image.shape == (SIZE[1], SIZE[0], 3) and image.std() > 10  # a picture
+    finally:
+        r.close()
+    assert (q.offsamples, q.numslices, q.numstacks) == before
+    assert before[1] > video.FAST_SLICES and before[2] > video.FAST_STACKS

@@ -54,6 +54,7 @@ __all__ = [
     "frame_count",
     "frame_every",
     "parse_size",
+    "planes_as_boxes",
     "read_video_info",
     "video_options",
     "DEFAULT_CAMERA",
@@ -78,8 +79,17 @@ DEFAULT_CAMERA = "track"
 """The camera of models/tiltquad.xml that follows the vehicle (``mode="trackcom"``)."""
 QUALITIES = ("fast", "full")
 """Rendering settings: ``fast`` (default) draws without shadows, reflections and
-multisampling, a fraction of the cost on a software renderer and hardly different from the
-tracking camera; ``full`` uses the model's own visual settings."""
+multisampling, with at most `FAST_SLICES` x `FAST_STACKS` facets on round geoms and planes as
+thin boxes (`planes_as_boxes`), a fraction of the cost on a software renderer and hardly
+different from the tracking camera; ``full`` uses the model's own visual settings."""
+FAST_SLICES = 16
+"""``fast`` quality: most slices around round geoms (cylinders, spheres, ellipsoids, discs);
+MuJoCo's default is 28."""
+FAST_STACKS = 8
+"""``fast`` quality: most stacks along round geoms; MuJoCo's default is 16."""
+PLANE_BOX_THICKNESS = 1e-3
+"""``fast`` quality: half-thickness of the box a plane is drawn as, m (its top face is the
+plane)."""
 BACKENDS = ("egl", "osmesa")
 """Offscreen OpenGL backends tried by `check_backend`, in order (``MUJOCO_GL`` first if it
 names one of these or ``glfw``)."""
@@ -354,6 +364,31 @@ def check_backend() -> str:
 # Rendering
 
 
+def planes_as_boxes(scene, extent: float) -> None:
+    """Draw the plane geoms of a `mujoco.MjvScene` as thin boxes whose top face is the plane
+    (``fast`` quality): MuJoCo draws a plane as a fine grid of quads whatever its size, which
+    costs a software rasteriser more than the whole vehicle; a box face is a few quads.
+
+    Args:
+        scene: the scene after `mujoco.mjv_updateScene` (changed in place).
+        extent: half-size of a box drawn for an infinite plane (size 0), m; the camera's far
+            clipping distance is enough. A finite plane keeps its half-sizes.
+    """
+    import mujoco
+
+    plane, box = mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX
+    h = PLANE_BOX_THICKNESS
+    for i in range(scene.ngeom):
+        g = scene.geoms[i]
+        if g.type != plane:
+            continue
+        normal = np.asarray(g.mat, dtype=float).reshape(3, 3)[:, 2]
+        size = np.asarray(g.size, dtype=float)
+        g.type = box
+        g.pos[:] = np.asarray(g.pos, dtype=float) - h * normal
+        g.size[:] = [size[0] if size[0] > 0 else extent, size[1] if size[1] > 0 else extent, h]
+
+
 class OffscreenRenderer:
     """Offscreen renderer of one camera of a MuJoCo model, on its own OpenGL context.
 
@@ -381,18 +416,23 @@ class OffscreenRenderer:
         # The offscreen buffer is sized from the model's visual settings when the context is
         # made: enlarge them for that moment only (the caller's model is left as it was).
         vis = model.vis
-        saved = (vis.global_.offwidth, vis.global_.offheight, vis.quality.offsamples)
+        q = vis.quality
+        saved = (vis.global_.offwidth, vis.global_.offheight, q.offsamples, q.numslices,
+                 q.numstacks)
         try:
             vis.global_.offwidth = max(width, saved[0])
             vis.global_.offheight = max(height, saved[1])
-            if quality == "fast":
-                vis.quality.offsamples = 0
+            if quality == "fast":  # the round geoms' meshes are built with the context
+                q.offsamples = 0
+                q.numslices = min(q.numslices, FAST_SLICES)
+                q.numstacks = min(q.numstacks, FAST_STACKS)
             self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         except BaseException:
             self._ctx.free()
             raise
         finally:
-            vis.global_.offwidth, vis.global_.offheight, vis.quality.offsamples = saved
+            (vis.global_.offwidth, vis.global_.offheight, q.offsamples, q.numslices,
+             q.numstacks) = saved
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         try:
             from OpenGL import GL
@@ -410,6 +450,8 @@ class OffscreenRenderer:
         flags = mujoco.mjtRndFlag
         self._flags = ([(flags.mjRND_SHADOW, 0), (flags.mjRND_REFLECTION, 0)]
                        if quality == "fast" else [])
+        self._plane_extent = (float(vis.map.zfar * model.stat.extent) if quality == "fast"
+                              else None)
         self._pixels = np.empty((height, width, 3), dtype=np.uint8)
 
     def render(self, data) -> np.ndarray:
@@ -422,6 +464,8 @@ class OffscreenRenderer:
                                mujoco.mjtCatBit.mjCAT_ALL, self._scene)
         for flag, value in self._flags:
             self._scene.flags[flag] = value
+        if self._plane_extent is not None:
+            planes_as_boxes(self._scene, self._plane_extent)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         mujoco.mjr_render(self._rect, self._scene, self._mjr)
         mujoco.mjr_readPixels(self._pixels, None, self._rect, self._mjr)
