@@ -33,7 +33,8 @@ class LowRankState(NamedTuple):
     """The state of `tiltquad.estimation.LowRankScheme` as the ``lowrank_*`` kernels take it
     (one argument): the three buffers of `lowrank_buffers` (rows, core, vec; `LowRankViews`
     names their parts) and the constants a, w (the decay of P_{k+1} = a P_k + w s s^T),
-    max_rank and rtol (the drop tolerance, relative to tr M)."""
+    max_rank and rtol (the drop tolerance, relative to tr M), and the step's scratch
+    (`lowrank_scratch`: the kernels then allocate nothing)."""
 
     rows: np.ndarray
     core: np.ndarray
@@ -42,6 +43,7 @@ class LowRankState(NamedTuple):
     w: float
     max_rank: int
     rtol: float
+    scratch: np.ndarray
 
 
 class LowRankViews(NamedTuple):
@@ -87,7 +89,24 @@ def lowrank_buffers(size: int, max_rank: int) -> tuple[np.ndarray, np.ndarray, n
     return np.zeros((n + 9, size)), np.zeros((n + 12, n)), vec
 
 
+#: Rows of `lowrank_scratch` before the (n, n) Cholesky factor: flush (6), bc, z, praw (2
+#: each), fc (6), then the vectors c, dots, d, q, pv, coef, us, inv_d, t, yv2 (10).
+_SCR_VECS = 18
+_SCR_ROWS = _SCR_VECS + 10
+
+
 @njit(cache=True)
+def lowrank_scratch(size, max_rank):
+    """The scratch of `_update` and `_adapt` for regressors of dimension ``size``:
+    (28 + n, max(size, n + 7)) with n = max_rank + 1 (its rows are the step's temporaries)."""
+    n = max_rank + 1
+    return np.zeros((_SCR_ROWS + n, max(size, n + 7)))
+
+
+# Inlined (``inline="always"``), so that the views take the reference counting of the caller:
+# a separately compiled function returning arrays to a caller with reference counting must
+# count them, and numba's cache keeps one version per signature for both kinds of caller.
+@njit(cache=True, inline="always")
 def lowrank_views(rows, core, vec, a, w, max_rank, rtol):
     """The `LowRankViews` of the buffers of `lowrank_buffers` (no copy)."""
     n = core.shape[1]
@@ -337,13 +356,13 @@ def _rescale(st):
 
 
 @njit(cache=True)
-def _weakest(m, n, shift, chol, q):
+def _weakest(m, n, shift, chol, q, inv_d):
     """An approximation q (n,) of the eigenvector of the weakest eigenvalue of the symmetric
     positive semi-definite M = m[:n, :n], by `WEAKEST_SWEEPS` sweeps of inverse iteration
     with (M + shift I), factorised by Cholesky with its pivots floored at ``shift`` (M is
     numerically singular), started from the vector of ones. Returns |M q| (the residual that
-    decides the drop). chol: (n, n) scratch."""
-    inv_d = np.empty(n)  # 1 / chol[j, j]: products instead of divisions in the loops
+    decides the drop). chol: (n, n) scratch; inv_d (n,) scratch: 1 / chol[j, j] (products
+    instead of divisions in the loops)."""
     for j in range(n):
         d = m[j, j] + shift
         for k in range(j):
@@ -391,7 +410,7 @@ def _normalise(q, n):
 
 
 @njit(cache=True)
-def _drop(st, n, q, p, flush, slot):
+def _drop(st, n, q, p, flush, slot, t):
     """Drop the direction x = U[:n]^T q (q (n,) unit) from the factor's first n rows: the
     Householder reflection T = I - beta p p^T with T q = -+e_{n-1} rotates rows 0..n-1 of U
     (two passes over them), M <- T M T, H, G, Omega <- (.) T; then x is row n-1, and its
@@ -405,7 +424,7 @@ def _drop(st, n, q, p, flush, slot):
     _rows_axpy(u, n, p, 1.0, yv)
     for k in range(n):
         _axpy(-beta * p[k], yv, u[k])
-    _reflect_core(st, n, p, beta, flush, slot)
+    _reflect_core(st, n, p, beta, flush, slot, t)
 
 
 @njit(cache=True)
@@ -423,12 +442,11 @@ def _reflector(q, n, p):
 
 
 @njit(cache=True)
-def _reflect_core(st, n, p, beta, flush, slot):
+def _reflect_core(st, n, p, beta, flush, slot, t):
     """The small part of `_drop` (all but the rows of U): M <- T M T, H, G, Omega <- (.) T,
-    and the dropped row's Omega and H coordinates into flush[:, slot]."""
+    and the dropped row's Omega and H coordinates into flush[:, slot]; t (n,) scratch."""
     m = st.m
     # M <- T M T = M - beta (p t^T + t p^T) + beta^2 (p . t) p p^T, t = M p
-    t = np.empty(n)
     pt = 0.0
     for i in range(n):
         acc = 0.0
@@ -460,7 +478,7 @@ def _reflect_core(st, n, p, beta, flush, slot):
 
 
 @njit(cache=True)
-def _update(st, s, y):
+def _update(st, s, y, scr):
     """One step of P = U^T M U (rank r) and Q for `LowRankScheme.update`, in place on the
     `LowRankViews` st, and the norms |L_i| of L = P W_hat - Q into st.norms.
 
@@ -480,7 +498,9 @@ def _update(st, s, y):
     reflections to the rows as rank-one updates and moves the new row's and the dropped
     rows' coordinates into Q_perp and W. The new row's coordinates follow from the dot
     products with v: Q_perp_i . u_new = (Q_perp_i . v) / rho (Q_perp is orthogonal to U),
-    W_i . u_new = (W_i . v - G_i . c2) / rho, rho^2 = |v|^2 - |c2|^2 (U orthonormal)."""
+    W_i . u_new = (W_i . v - G_i . c2) / rho, rho^2 = |v|^2 - |c2|^2 (U orthonormal).
+
+    scr: the temporaries (`lowrank_scratch`), one row each; nothing is allocated."""
     u, m, hq, g, omega, qp, wt = st.u, st.m, st.hq, st.g, st.omega, st.qp, st.wt
     if st.scal[1] < 1e-100:
         _rescale(st)
@@ -490,10 +510,12 @@ def _update(st, s, y):
     inv = st.w / sigma
     norm_s = math.sqrt(_dot(s, s))
     if norm_s > 0.0:
-        c = np.zeros(r + 1)
+        v0 = _SCR_VECS
+        c = scr[v0, :r + 1]
+        c[:] = 0.0
         v = st.work[0]
         _rows_dot(u, r, 0, h, s, c)
-        dots = np.empty(r + 7)
+        dots = scr[v0 + 1, :r + 7]
         gs_pass(u, r, c, s, v, st.qw, 6, dots)
         c2 = dots[:r]
         cc = 0.0
@@ -502,9 +524,13 @@ def _update(st, s, y):
             c[k] += c2[k]
         rho = math.sqrt(max(dots[r + 6] - cc, 0.0))
         append = rho > 1e-12 * norm_s
-        d = np.zeros(3)  # the new row's coordinates of Q_perp, which loses them
+        d = scr[v0 + 2, :3]  # the new row's coordinates of Q_perp, which loses them
+        d[:] = 0.0
         # flush[:, m]: Omega (rows 0-2) and H (rows 3-5) coordinates of the m-th dropped row
-        flush = np.zeros((6, MAX_DROPS))
+        flush = scr[0:6]
+        for i in range(6):
+            for k in range(MAX_DROPS):
+                flush[i, k] = 0.0
         inv_rho = 0.0
         r0 = r
         if append:
@@ -536,17 +562,20 @@ def _update(st, s, y):
         # z[j] = T_1 ... T_{j-1} p_j is the combination of the rows (new row included) that
         # the j-th reflection's rank-one update needs.
         drops = 0
-        bc = np.zeros((MAX_DROPS, r + 1))
-        z = np.zeros((MAX_DROPS, r + 1))
-        praw = np.zeros((MAX_DROPS, r + 1))
+        bc, z, praw = scr[6:8], scr[8:10], scr[10:12]
+        for j in range(MAX_DROPS):
+            for k in range(r + 1):
+                bc[j, k] = z[j, k] = praw[j, k] = 0.0
+        chol = scr[_SCR_ROWS:]
+        inv_d, t = scr[v0 + 7], scr[v0 + 8]
         while r > 0 and drops < MAX_DROPS:
             forced = r > st.max_rank
             tr = 0.0
             for k in range(r):
                 tr += m[k, k]
-            q = np.empty(r)
+            q = scr[v0 + 3, :r]
             if tr > 0.0:
-                res = _weakest(m, r, st.rtol * tr, np.empty((r, r)), q)
+                res = _weakest(m, r, st.rtol * tr, chol, q, inv_d)
                 if not (forced or res <= st.rtol * tr):
                     break
             elif forced:  # M = 0 (underflow): any row will do
@@ -554,10 +583,10 @@ def _update(st, s, y):
                 q[r - 1] = 1.0
             else:
                 break
-            pv = np.empty(r)
+            pv = scr[v0 + 4, :r]
             if append:
                 beta = _reflector(q, r, pv)
-                _reflect_core(st, r, pv, beta, flush, drops)
+                _reflect_core(st, r, pv, beta, flush, drops, t)
                 for k in range(r):
                     bc[drops, k] = beta * pv[k]
                     praw[drops, k] = z[drops, k] = pv[k]
@@ -568,23 +597,26 @@ def _update(st, s, y):
                     for k in range(r0 + 1):
                         z[drops, k] -= bc[j, k] * pz
             else:
-                _drop(st, r, q, pv, flush, drops)
+                _drop(st, r, q, pv, flush, drops, t)
             r -= 1
             drops += 1
         if append:
             # The reflections' vectors U_ext^T z_j, with the new row (v - U^T c2) / rho.
             yv1 = st.work[1]
-            yv2 = yv1 if drops < 2 else np.empty(h)
+            yv2 = yv1 if drops < 2 else scr[v0 + 9, :h]
             for j in range(drops):
                 yv = yv1 if j == 0 else yv2
                 yv[:] = 0.0
                 zn = z[j, r0] * inv_rho
-                coef = np.empty(r0)
+                coef = scr[v0 + 5, :r0]
                 for k in range(r0):
                     coef[k] = z[j, k] - zn * c2[k]
                 _rows_axpy(u, r0, coef, 1.0, yv)
                 _axpy(zn, v, yv)
-            fc = np.zeros((6, 3))
+            fc = scr[12:18]
+            for i in range(6):
+                for k in range(3):
+                    fc[i, k] = 0.0
             for i in range(3):
                 fc[i, 0] = -d[i]
                 fc[i, 1], fc[i, 2] = flush[3 + i, 0], flush[3 + i, 1]
@@ -639,16 +671,16 @@ def _weight_norm(st):
 
 
 @njit(cache=True)
-def _adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
+def _adapt(st, s_bar, b0, e, gain, c, eps, out_estimate, us):
     """`LowRankScheme.estimate_then_adapt` in place on the `LowRankViews` st: the estimate
     W_hat[b]^T s_bar (into out_estimate (3,)), then one step of the adaptive law with the
     norms |L_i| of the last update; |W|^2 (scal[2]) follows. The block is rows
-    b0 .. b0 + len(s_bar)."""
+    b0 .. b0 + len(s_bar). us: scratch, at least max_rank + 1 long."""
     u, m, g, omega, ell, wt = st.u, st.m, st.g, st.omega, st.ell, st.wt
     r = int(st.scal[0])
     sigma = st.scal[1]
     nb = s_bar.shape[0]
-    us = np.empty(r)
+    us = us[:r]
     _rows_dot(u, r, b0, b0 + nb, s_bar, us)
     ss = _dot(s_bar, s_bar)
     d_sq = 0.0
@@ -674,7 +706,7 @@ def _adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
     st.scal[2] += d_sq
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # as `lowrank_views`
 def _views_of(st):
     return lowrank_views(st.rows, st.core, st.vec, st.a, st.w, st.max_rank, st.rtol)
 
@@ -683,13 +715,14 @@ def _views_of(st):
 def lowrank_update(st, s, y):
     """`LowRankScheme.update` on the `LowRankState` st: P and Q advance with s (h,) and
     y (3,), |L_i| into the norms (`_update`)."""
-    _update(_views_of(st), s, y)
+    _update(_views_of(st), s, y, st.scratch)
 
 
 @njit(cache=True)
 def lowrank_adapt(st, s_bar, b0, e, gain, c, eps, out_estimate):
     """`LowRankScheme.estimate_then_adapt` on the `LowRankState` st (`_adapt`)."""
-    _adapt(_views_of(st), s_bar, b0, e, gain, c, eps, out_estimate)
+    _adapt(_views_of(st), s_bar, b0, e, gain, c, eps, out_estimate,
+           st.scratch[_SCR_VECS + 6])
 
 
 @njit(cache=True)
@@ -709,7 +742,8 @@ def lowrank_leak_norm(st):
 def lowrank_update_buffers(rows, core, vec, a, w, max_rank, rtol, s, y):
     """`lowrank_update` with the state's parts as arguments: the entry point for Python
     callers (numba unpacks a NamedTuple argument more slowly than its arrays)."""
-    _update(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s, y)
+    _update(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s, y,
+            lowrank_scratch(rows.shape[1], max_rank))
 
 
 @njit(cache=True)
@@ -717,7 +751,7 @@ def lowrank_adapt_buffers(rows, core, vec, a, w, max_rank, rtol, s_bar, b0, e, g
                           out_estimate):
     """`lowrank_adapt` with the state's parts as arguments (see `lowrank_update_buffers`)."""
     _adapt(lowrank_views(rows, core, vec, a, w, max_rank, rtol), s_bar, b0, e, gain, c, eps,
-           out_estimate)
+           out_estimate, np.empty(max_rank + 1))
 
 
 @intrinsic
@@ -785,6 +819,15 @@ def vexp(x):
 
 @njit(cache=True)
 def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
+    """`rbf_bank_into` with its scratch allocated here (the entry point for Python callers)."""
+    d = idx.shape[0]
+    rbf_bank_into(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out,
+                  np.empty(d + starts.shape[0]), np.empty(out.shape[0]),
+                  np.empty(d + 1, dtype=np.int64))
+
+
+@njit(cache=True)
+def rbf_bank_into(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out, xa, acc, cols):
     """The stacked Gaussian regressor of `tiltquad.rbf.RBFBank` into out (n,):
     x = (v[idx] - mid) * inv_half, block norms |x_k|^2 appended (xa), then
     out = exp(A xa + b) with A given transposed (a_t, (cols, n)) and, per column, the rows
@@ -793,20 +836,18 @@ def rbf_bank(v, idx, mid, inv_half, starts, a_t, row_lo, row_hi, b, out):
 
     Per network: its rows of A xa + b summed four columns a pass (the products of a pass
     added pairwise, then to the sum), then their exponentials (`vexp`) while they are in
-    the L1 cache."""
+    the L1 cache. Scratch (nothing is allocated): xa (d + nk,), acc (n,) (a local
+    accumulator: no aliasing with a_t, so loops vectorise), cols (d + 1,) int64."""
     d = idx.shape[0]
     nk = starts.shape[0]
-    xa = np.zeros(d + nk)
     for i in range(d):
         xa[i] = (v[idx[i]] - mid[i]) * inv_half[i]
     for k in range(nk):
         end = starts[k + 1] if k + 1 < nk else d
-        acc = 0.0
+        sq = 0.0
         for i in range(starts[k], end):
-            acc += xa[i] * xa[i]
-        xa[d + k] = acc
-    acc = np.empty(out.shape[0])  # a local accumulator: no aliasing with a_t, so loops vectorise
-    cols = np.empty(d + 1, dtype=np.int64)
+            sq += xa[i] * xa[i]
+        xa[d + k] = sq
     for k in range(nk):
         end = starts[k + 1] if k + 1 < nk else d
         nc = 0

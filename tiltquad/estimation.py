@@ -202,8 +202,9 @@ class LowRankScheme:
         rtol: a direction q of M is dropped when |M q| <= rtol tr(M) (an error below
             round-off for the default 1e-15).
 
-    Storage (`kernel_state`, a `tiltquad._kernels.LowRankState` of three buffers, whose parts
-    `tiltquad._kernels.LowRankViews` names): W, Q_perp transposed,
+    Storage (`kernel_state`, a `tiltquad._kernels.LowRankState` of three buffers, whose
+    parts `tiltquad._kernels.LowRankViews` names, and the kernels' scratch): W, Q_perp
+    transposed,
     (3, h); the small coordinates Omega, G = U W, H = U Q, U L as (3, r). M, H and Q_perp
     all decay by a = exp(-delta dt) each step, so they are kept as sigma * (stored) with one
     scalar sigma (no pass over them for the decay).
@@ -223,7 +224,8 @@ class LowRankScheme:
         self._a, self._w = _decay(delta, dt)
         self._buffers = _kernels.lowrank_buffers(size, max_rank)
         self._consts = (self._a, self._w, int(max_rank), float(rtol))
-        self._state = _kernels.LowRankState(*self._buffers, *self._consts)
+        self._state = _kernels.LowRankState(*self._buffers, *self._consts,
+                                            _kernels.lowrank_scratch(size, max_rank))
         self._v = _kernels.LowRankViews(*_views(*self._buffers), *self._consts)
 
     @property

@@ -27,7 +27,9 @@ from . import _kernels
 
 class RbfKernel(NamedTuple):
     """A regressor as `rbf_bank` evaluates it: input indices, centre offsets, scales, block
-    starts, A^T, per column the row range where it is non-zero, and b (`RBFBank`)."""
+    starts, A^T, per column the row range where it is non-zero, and b (`RBFBank`); then the
+    scratch of `tiltquad._kernels.rbf_bank_into` (xa, acc, cols), so that an evaluation
+    allocates nothing."""
 
     idx: np.ndarray
     mid: np.ndarray
@@ -37,14 +39,17 @@ class RbfKernel(NamedTuple):
     row_lo: np.ndarray
     row_hi: np.ndarray
     b: np.ndarray
+    xa: np.ndarray
+    acc: np.ndarray
+    cols: np.ndarray
 
 
 @njit(cache=True)
 def rbf_bank(v, net, out):
     """The stacked Gaussian regressor of ``net`` (an `RbfKernel`) at the input vector v into
     out (`tiltquad._kernels.rbf_bank`)."""
-    _kernels.rbf_bank(v, net.idx, net.mid, net.inv_half, net.starts, net.a_t, net.row_lo,
-                      net.row_hi, net.b, out)
+    _kernels.rbf_bank_into(v, net.idx, net.mid, net.inv_half, net.starts, net.a_t,
+                           net.row_lo, net.row_hi, net.b, out, net.xa, net.acc, net.cols)
 
 
 def _first_primes(count: int) -> list[int]:
@@ -178,7 +183,9 @@ class _Compiled:
     @property
     def kernel(self) -> RbfKernel:
         """The `RbfKernel` of this regressor (its arrays)."""
-        return RbfKernel(*self.kernel_args)
+        d = self._idx.shape[0]
+        return RbfKernel(*self.kernel_args, np.zeros(d + self._starts.shape[0]),
+                         np.zeros(self._b.shape[0]), np.zeros(d + 1, dtype=np.int64))
 
 
 @dataclass(frozen=True)

@@ -83,10 +83,15 @@ class Filters(NamedTuple):
     b1: float
 
 
+#: Length of the AFTNC pre-states' scratch vector ``tmp``.
+TMP_SIZE = 17
+
+
 class AftncRotPre(NamedTuple):
     """AFTNC's rotational subsystem around its scheme: the RBF bank S1 = [S11; S12; S13] of
     (24)-(25) and its buffers, the filter states (27) and the coefficients of the filtered
-    regressor S1f = c_s * S + c_f * Sf."""
+    regressor S1f = c_s * S + c_f * Sf; the step's scratch ``tmp`` (`TMP_SIZE`,) and
+    ``tmp_m`` (3, 3), so that a step allocates nothing."""
 
     core: Core
     bank: RbfKernel
@@ -99,6 +104,8 @@ class AftncRotPre(NamedTuple):
     c_f: np.ndarray
     s11_mask: np.ndarray
     s1f: np.ndarray
+    tmp: np.ndarray
+    tmp_m: np.ndarray
 
 
 class Adaptive(NamedTuple):
@@ -129,7 +136,8 @@ class AftncRot(NamedTuple):
 
 class AftncTraPre(NamedTuple):
     """AFTNC's translational subsystem around its scheme: S2 of (44), the filters (45) of S2,
-    e2 and f2, the nominal mass m_v (kg) and F_g / m_v (3,), the scheme's target (46)."""
+    e2 and f2, the nominal mass m_v (kg) and F_g / m_v (3,), the scheme's target (46); the
+    step's scratch ``tmp`` (`TMP_SIZE`,) and ``tmp_m`` (3, 3)."""
 
     core: Core
     net: RbfKernel
@@ -143,6 +151,8 @@ class AftncTraPre(NamedTuple):
     grav: np.ndarray
     ell: float
     target: np.ndarray
+    tmp: np.ndarray
+    tmp_m: np.ndarray
 
 
 class AftncTra(NamedTuple):
@@ -276,12 +286,9 @@ def hold_integral(core):
 
 
 @njit(cache=True)
-def _held_matrix(mem):
-    r = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            r[i, j] = mem[HELD_R + 3 * i + j]
-    return r
+def _held(mem, i, j):
+    """Entry (i, j) of the held matrix (row-major in mem[HELD_R:HELD_R + 9])."""
+    return mem[HELD_R + 3 * i + j]
 
 
 @njit(cache=True)
@@ -291,10 +298,23 @@ def _transpose_times(r, v, out):
 
 
 @njit(cache=True)
+def _held_transpose_times(mem, j, v):
+    """(R^T v)[j] for the held matrix R and v (3,)."""
+    return _held(mem, 0, j) * v[0] + _held(mem, 1, j) * v[1] + _held(mem, 2, j) * v[2]
+
+
+@njit(cache=True)
 def _rotational_inputs(eta, eta_dot, out):
     """The vector v = [phi, theta, eta_dot, z2, alpha1, alpha1_dot] (14,) the rotational
     networks read their inputs from (`tiltquad.control.common.ROTATIONAL_INPUTS`)."""
     v = np.empty(14)
+    _rotational_inputs_into(eta, eta_dot, out, v)
+    return v
+
+
+@njit(cache=True)
+def _rotational_inputs_into(eta, eta_dot, out, v):
+    """`_rotational_inputs` into v (14,)."""
     v[0], v[1] = eta[0], eta[1]
     for i in range(3):
         v[2 + i] = eta_dot[i]
@@ -331,9 +351,10 @@ def aftnc_rot_pre(st, eta, eta_dot, rp, rv, ra):
     mem = core.mem
     first = mem[HAS_PREV] == 0.0
     backstep(eta, eta_dot, rp, rv, ra, core, True)
-    v = _rotational_inputs(eta, eta_dot, core.out)
+    v = st.tmp[0:14]
+    _rotational_inputs_into(eta, eta_dot, core.out, v)
     rbf_bank(v, st.bank, st.s1)
-    r1 = np.empty((3, 3))
+    r1 = st.tmp_m
     frames.r1_into(eta, r1)
     if first:
         for j in range(st.s1.shape[0]):
@@ -341,7 +362,7 @@ def aftnc_rot_pre(st, eta, eta_dot, rp, rv, ra):
         st.ftau_x[:] = 0.0
     else:
         _kernels.foh_step(st.fs_x, st.s1_prev, st.s1, f.a, f.b0, f.b1)
-        tau_end = np.empty(3)  # tau_b held over the step; tau = R1^T tau_b moves with eta
+        tau_end = st.tmp[14:17]  # tau_b held over the step; tau = R1^T tau_b moves with eta
         _transpose_times(r1, mem[HELD_B:HELD_B + 3], tau_end)
         _kernels.foh_step(st.ftau_x, mem[HELD_A:HELD_A + 3], tau_end, f.a, f.b0, f.b1)
     _kernels.combine(st.c_s, st.s1, st.c_f, st.fs_x, st.s1f)
@@ -358,16 +379,21 @@ def aftnc_rot_post(st, eta):
     cut: the paper's law); holds tau, tau_b and S1 for the next step's filters."""
     core = st.core
     mem, out = core.mem, core.out
-    ft = np.empty(3)
+    ft = st.tmp[0:3]
     finite_time_terms(core, ft)
     for i in range(2):
         ft[i] *= 1.0 - mem[CUT]
-    tau = np.empty(3)
+    tau = st.tmp[3:6]
     for i in range(3):
         tau[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - out[OUT_EST + i]
         out[OUT_GEN + i] = tau[i]
         mem[HELD_A + i] = tau[i]
-    frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
+    # tau_b = R1^-T tau (`tiltquad.frames.body_torque_into`, with this state's scratch)
+    r = st.tmp_m
+    frames.r1_inv_into(eta, r)
+    x, y, z = tau[0], tau[1], tau[2]
+    for i in range(3):
+        out[OUT_CMD + i] = r[0, i] * x + r[1, i] * y + r[2, i] * z
     for i in range(3):
         mem[HELD_B + i] = out[OUT_CMD + i]
     _kernels.copy_into(st.s1_prev, st.s1)
@@ -385,7 +411,7 @@ def aftnc_rot_step(st, eta, eta_dot, rp, rv, ra):
     lowrank_update(sc, pre.s1f, pre.ftau_x)
     out = pre.core.out
     m = pre.s1.shape[0] - ad.b0
-    est = np.empty(3)
+    est = pre.tmp[0:3]
     lowrank_adapt(sc, pre.s1[ad.b0:ad.b0 + m], ad.b0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain,
                   ad.c, ad.eps, est)
     for i in range(3):
@@ -400,10 +426,11 @@ def rot_applied(core, torque_b):
     tau_b of the filtered torque (27)."""
     mem = core.mem
     if mem[HAS_PREV] != 0.0:
-        tau = np.empty(3)
-        _transpose_times(_held_matrix(mem), torque_b, tau)
+        t0 = _held_transpose_times(mem, 0, torque_b)
+        t1 = _held_transpose_times(mem, 1, torque_b)
+        t2 = _held_transpose_times(mem, 2, torque_b)
+        mem[HELD_A], mem[HELD_A + 1], mem[HELD_A + 2] = t0, t1, t2
         for i in range(3):
-            mem[HELD_A + i] = tau[i]
             mem[HELD_B + i] = torque_b[i]
 
 
@@ -418,14 +445,15 @@ def aftnc_tra_pre(st, xi, xi_dot, eta, rp, rv, ra):
     core, f = st.core, st.filters
     mem, out = core.mem, core.out
     first = mem[HAS_PREV] == 0.0
-    e2_old = mem[E2_PREV:E2_PREV + 3].copy()
+    e2_old = st.tmp[0:3]
+    _kernels.copy_into(e2_old, mem[E2_PREV:E2_PREV + 3])
     backstep(xi, xi_dot, rp, rv, ra, core, True)
-    v = np.empty(6)
+    v = st.tmp[3:9]
     for i in range(3):
         v[i] = abs(xi_dot[i]) * xi_dot[i]
         v[3 + i] = out[OUT_ALPHA_DOT + i]
     rbf_bank(v, st.net, st.s2)
-    r = np.empty((3, 3))
+    r = st.tmp_m
     frames.rot_e2b_into(eta, r)
     e2 = out[OUT_ERR2:OUT_ERR2 + 3]
     if first:
@@ -436,7 +464,7 @@ def aftnc_tra_pre(st, xi, xi_dot, eta, rp, rv, ra):
         _kernels.foh_step(st.fs_x, st.s2_prev, st.s2, f.a, f.b0, f.b1)
         _kernels.foh_step(st.fe_x, e2_old, e2, f.a, f.b0, f.b1)
         # f2 = (R_E2B^T u + F_g)/m_v with u held: its end value uses the new attitude.
-        f2_end = np.empty(3)
+        f2_end = st.tmp[9:12]
         _transpose_times(r, mem[HELD_B:HELD_B + 3], f2_end)
         for i in range(3):
             f2_end[i] = f2_end[i] / st.mass + st.grav[i]
@@ -453,14 +481,14 @@ def aftnc_tra_post(st):
     F_g/m_v - F2_hat, u = m_v R_E2B v; holds f2 = v + F_g/m_v, u and S2."""
     core = st.core
     mem, out = core.mem, core.out
-    ft = np.empty(3)
+    ft = st.tmp[0:3]
     finite_time_terms(core, ft)
-    v = np.empty(3)
+    v = st.tmp[3:6]
     for i in range(3):
         v[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - st.grav[i] - out[OUT_EST + i]
-    r = _held_matrix(mem)
     for i in range(3):
-        ui = st.mass * (r[i, 0] * v[0] + r[i, 1] * v[1] + r[i, 2] * v[2])
+        ui = st.mass * (_held(mem, i, 0) * v[0] + _held(mem, i, 1) * v[1]
+                        + _held(mem, i, 2) * v[2])
         out[OUT_CMD + i] = ui
         out[OUT_GEN + i] = ui
         mem[HELD_B + i] = ui
@@ -477,7 +505,7 @@ def aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     aftnc_tra_pre(pre, xi, xi_dot, eta, rp, rv, ra)
     lowrank_update(sc, pre.fs_x, pre.target)
     out = pre.core.out
-    est = np.empty(3)
+    est = pre.tmp[0:3]
     lowrank_adapt(sc, pre.s2, 0, out[OUT_ERR2:OUT_ERR2 + 3], ad.gain, ad.c, ad.eps, est)
     for i in range(3):
         out[OUT_EST + i] = est[i]
@@ -491,10 +519,9 @@ def tra_applied(st, force_b):
     F_g)/m_v and u of the filtered f2 (45)."""
     mem = st.core.mem
     if mem[HAS_PREV] != 0.0:
-        f2 = np.empty(3)
-        _transpose_times(_held_matrix(mem), force_b, f2)
         for i in range(3):
-            mem[HELD_A + i] = f2[i] / st.mass + st.grav[i]
+            mem[HELD_A + i] = _held_transpose_times(mem, i, force_b) / st.mass + st.grav[i]
+        for i in range(3):
             mem[HELD_B + i] = force_b[i]
 
 
@@ -585,23 +612,15 @@ def _is(x, cls):
 
 # `sixdof_update` and the dispatch below count no references (``_nrt=False``): numba would
 # otherwise increment and decrement the count of every array of the controller's state at
-# each call (docs/flight-loop.md, "Speed"). The subsystem steps allocate: they are compiled
-# with reference counting, the AFTNC steps through these two.
-@njit(cache=True, _nrt=True)
-def _aftnc_rot_counted(st, eta, eta_dot, rp, rv, ra):
-    aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
-
-
-@njit(cache=True, _nrt=True)
-def _aftnc_tra_counted(st, xi, xi_dot, eta, rp, rv, ra):
-    aftnc_tra_step(st, xi, xi_dot, eta, rp, rv, ra)
+# each call (docs/flight-loop.md, "Speed"). The AFTNC steps allocate nothing (their scratch
+# lives in the states) and are compiled as part of it; the ANC steps allocate and are
+# compiled with reference counting (``_nrt=True``).
 
 
 @overload(rot_step)
 def _rot_step(st, eta, eta_dot, rp, rv, ra):
     if _is(st, AftncRot):
-        return lambda st, eta, eta_dot, rp, rv, ra: _aftnc_rot_counted(st, eta, eta_dot, rp, rv,
-                                                                       ra)
+        return lambda st, eta, eta_dot, rp, rv, ra: aftnc_rot_step(st, eta, eta_dot, rp, rv, ra)
     if _is(st, AncRot):
         return lambda st, eta, eta_dot, rp, rv, ra: anc_rot_step(st, eta, eta_dot, rp, rv, ra)
 
@@ -609,8 +628,8 @@ def _rot_step(st, eta, eta_dot, rp, rv, ra):
 @overload(tra_step)
 def _tra_step(st, xi, xi_dot, eta, rp, rv, ra):
     if _is(st, AftncTra):
-        return lambda st, xi, xi_dot, eta, rp, rv, ra: _aftnc_tra_counted(st, xi, xi_dot, eta,
-                                                                           rp, rv, ra)
+        return lambda st, xi, xi_dot, eta, rp, rv, ra: aftnc_tra_step(st, xi, xi_dot, eta, rp,
+                                                                       rv, ra)
     if _is(st, AncTra):
         return lambda st, xi, xi_dot, eta, rp, rv, ra: anc_tra_step(st, xi, xi_dot, eta, rp,
                                                                      rv, ra)
@@ -643,7 +662,7 @@ def _applied_force(st, force_b):
         return lambda st, force_b: None
 
 
-@njit(cache=True, _nrt=False)  # no reference counting (see `_aftnc_rot_counted`)
+@njit(cache=True, _nrt=False)  # no reference counting (see `rot_step`'s dispatch)
 def sixdof_update(ck, seen, ref, wrench, signals):
     """One 6-DOF step from the measured state vector ``seen`` (15,) and the reference row
     ``ref`` (2, 3, 3): both subsystems, the wrench [u; tau_b] into ``wrench`` (6,) and the

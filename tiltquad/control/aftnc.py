@@ -130,7 +130,8 @@ class RotationalAFTNC(_Subsystem):
         self._ftau = FirstOrderFilter(g.ell, self.dt, np.zeros(3))
         self.pre_kernel = _fused.AftncRotPre(
             self.core, self.bank.kernel, self._s1, self._s1_prev, self._fs.x, self._ftau.x,
-            _filters(self._fs), self._c_s, self._c_f, self._s11_mask, self._s1f)
+            _filters(self._fs), self._c_s, self._c_f, self._s11_mask, self._s1f,
+            np.zeros(_fused.TMP_SIZE), np.zeros((3, 3)))
         self.kernel = None
         if isinstance(self.scheme, LowRankScheme):
             self.kernel = _fused.AftncRot(
@@ -220,7 +221,7 @@ class TranslationalAFTNC(_Subsystem):
         self.pre_kernel = _fused.AftncTraPre(
             self.core, self.net.kernel, self._s2, self._s2_prev, self._fs.x, self._fe.x,
             self._ff.x, _filters(self._fs), float(self.params.mass), self._g, g.ell,
-            self._target)
+            self._target, np.zeros(_fused.TMP_SIZE), np.zeros((3, 3)))
         self.kernel = None
         if isinstance(self.scheme, LowRankScheme):
             self.kernel = _fused.AftncTra(self.pre_kernel, self.scheme.kernel_state,
