@@ -40,44 +40,69 @@ def rot_e2b_into(eta, r):
 
 
 @njit(cache=True)
-def r1_into(eta, r):
-    """Euler-rate to body-rate map R1(eta) of eq. (2) into r (3, 3): omega_b = R1 eta_dot."""
+def _r1(eta):
+    """The entries of R1(eta) of eq. (2), row-major (9 floats)."""
     sf, cf = math.sin(eta[0]), math.cos(eta[0])
     st, ct = math.sin(eta[1]), math.cos(eta[1])
-    r[0, 0], r[0, 1], r[0, 2] = 1.0, 0.0, -st
-    r[1, 0], r[1, 1], r[1, 2] = 0.0, cf, sf * ct
-    r[2, 0], r[2, 1], r[2, 2] = 0.0, -sf, cf * ct
+    return 1.0, 0.0, -st, 0.0, cf, sf * ct, 0.0, -sf, cf * ct
+
+
+@njit(cache=True)
+def _r1_inv(eta):
+    """The entries of R1(eta)^-1, row-major (9 floats); singular at |theta| = pi/2."""
+    sf, cf = math.sin(eta[0]), math.cos(eta[0])
+    tt, ct = math.tan(eta[1]), math.cos(eta[1])
+    return 1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf / ct, cf / ct
+
+
+@njit(cache=True)
+def _matrix_into(e, r):
+    r[0, 0], r[0, 1], r[0, 2] = e[0], e[1], e[2]
+    r[1, 0], r[1, 1], r[1, 2] = e[3], e[4], e[5]
+    r[2, 0], r[2, 1], r[2, 2] = e[6], e[7], e[8]
+
+
+@njit(cache=True)
+def _times_into(e, v, out):
+    """out = R v for R's row-major entries e (a tuple of 9) and v (3,)."""
+    x, y, z = v[0], v[1], v[2]
+    out[0] = e[0] * x + e[1] * y + e[2] * z
+    out[1] = e[3] * x + e[4] * y + e[5] * z
+    out[2] = e[6] * x + e[7] * y + e[8] * z
+
+
+@njit(cache=True)
+def _transpose_times_into(e, v, out):
+    """out = R^T v for R's row-major entries e (a tuple of 9) and v (3,)."""
+    x, y, z = v[0], v[1], v[2]
+    out[0] = e[0] * x + e[3] * y + e[6] * z
+    out[1] = e[1] * x + e[4] * y + e[7] * z
+    out[2] = e[2] * x + e[5] * y + e[8] * z
+
+
+@njit(cache=True)
+def r1_into(eta, r):
+    """Euler-rate to body-rate map R1(eta) of eq. (2) into r (3, 3): omega_b = R1 eta_dot."""
+    _matrix_into(_r1(eta), r)
 
 
 @njit(cache=True)
 def r1_inv_into(eta, r):
     """R1(eta)^-1 of eq. (2) into r (3, 3): eta_dot = R1^-1 omega_b; singular at
     |theta| = pi/2."""
-    sf, cf = math.sin(eta[0]), math.cos(eta[0])
-    tt, ct = math.tan(eta[1]), math.cos(eta[1])
-    r[0, 0], r[0, 1], r[0, 2] = 1.0, sf * tt, cf * tt
-    r[1, 0], r[1, 1], r[1, 2] = 0.0, cf, -sf
-    r[2, 0], r[2, 1], r[2, 2] = 0.0, sf / ct, cf / ct
+    _matrix_into(_r1_inv(eta), r)
 
 
 @njit(cache=True)
 def body_rates_into(eta, eta_dot, out):
-    """omega_b = R1(eta) eta_dot, eq. (2), into out (3,), rad/s."""
-    r = np.empty((3, 3))
-    r1_into(eta, r)
-    x, y, z = eta_dot[0], eta_dot[1], eta_dot[2]
-    for i in range(3):
-        out[i] = r[i, 0] * x + r[i, 1] * y + r[i, 2] * z
+    """omega_b = R1(eta) eta_dot, eq. (2), into out (3,), rad/s (allocates nothing)."""
+    _times_into(_r1(eta), eta_dot, out)
 
 
 @njit(cache=True)
 def euler_rates_into(eta, omega_b, out):
-    """eta_dot = R1(eta)^-1 omega_b, eq. (2), into out (3,), rad/s."""
-    r = np.empty((3, 3))
-    r1_inv_into(eta, r)
-    x, y, z = omega_b[0], omega_b[1], omega_b[2]
-    for i in range(3):
-        out[i] = r[i, 0] * x + r[i, 1] * y + r[i, 2] * z
+    """eta_dot = R1(eta)^-1 omega_b, eq. (2), into out (3,), rad/s (allocates nothing)."""
+    _times_into(_r1_inv(eta), omega_b, out)
 
 
 @njit(cache=True)
@@ -95,23 +120,15 @@ def r1_dot_times_into(eta, eta_dot, out):
 @njit(cache=True)
 def body_torque_into(eta, tau, out):
     """The body torque tau_b = R1(eta)^-T tau of a generalised torque tau (docs/paper.md,
-    open point 3), into out (3,), N m; singular at |theta| = pi/2."""
-    r = np.empty((3, 3))
-    r1_inv_into(eta, r)
-    x, y, z = tau[0], tau[1], tau[2]
-    for i in range(3):
-        out[i] = r[0, i] * x + r[1, i] * y + r[2, i] * z
+    open point 3), into out (3,), N m; singular at |theta| = pi/2 (allocates nothing)."""
+    _transpose_times_into(_r1_inv(eta), tau, out)
 
 
 @njit(cache=True)
 def generalised_torque_into(eta, tau_b, out):
     """The generalised torque tau = R1(eta)^T tau_b of a body torque (open point 3), into
-    out (3,), N m."""
-    r = np.empty((3, 3))
-    r1_into(eta, r)
-    x, y, z = tau_b[0], tau_b[1], tau_b[2]
-    for i in range(3):
-        out[i] = r[0, i] * x + r[1, i] * y + r[2, i] * z
+    out (3,), N m (allocates nothing)."""
+    _transpose_times_into(_r1(eta), tau_b, out)
 
 
 @njit(cache=True)

@@ -388,12 +388,7 @@ def aftnc_rot_post(st, eta):
         tau[i] = ft[i] - out[OUT_ERR + i] - mem[CHI + i] - out[OUT_EST + i]
         out[OUT_GEN + i] = tau[i]
         mem[HELD_A + i] = tau[i]
-    # tau_b = R1^-T tau (`tiltquad.frames.body_torque_into`, with this state's scratch)
-    r = st.tmp_m
-    frames.r1_inv_into(eta, r)
-    x, y, z = tau[0], tau[1], tau[2]
-    for i in range(3):
-        out[OUT_CMD + i] = r[0, i] * x + r[1, i] * y + r[2, i] * z
+    frames.body_torque_into(eta, tau, out[OUT_CMD:OUT_CMD + 3])
     for i in range(3):
         mem[HELD_B + i] = out[OUT_CMD + i]
     _kernels.copy_into(st.s1_prev, st.s1)

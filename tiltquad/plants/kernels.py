@@ -293,7 +293,7 @@ def before_substep(pk):
     return contact_needed(pk, True)
 
 
-@njit(cache=True, _nrt=True)  # euler_rates_into allocates
+@njit(cache=True, _nrt=False)
 def state_vector(free_qpos, free_qvel, out):
     """The state vector (15,) of the free joint's qpos (7,) and qvel (6,) into out: xi,
     xi_dot, eta (ZYX Euler angles of the quaternion; psi in [-pi, pi]), eta_dot = R1(eta)^-1
@@ -507,7 +507,7 @@ def paper_rk4(pk):
     pp.steps += 1
 
 
-@njit(cache=True, _nrt=True)  # allocates (called from code without reference counting)
+@njit(cache=True, _nrt=False)
 def paper_state(pk, out):
     """The paper plant's state vector (15,) into out (omega_b = R1 eta_dot, eq. 2)."""
     for i in range(12):

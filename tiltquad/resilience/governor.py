@@ -259,11 +259,6 @@ def govern(gk, k, j, lk, ak, ref):
     `GovernorKernel`: `governor_step` (the governed row in ``gk.out``) and its log row."""
 
 
-def governed(gk, ref):
-    """The reference row the controller tracks: ``ref`` itself without a governor, else the
-    governed row of the step (``gk.out``)."""
-
-
 def last_verdict(ak):
     """(feasible, unmet code) of the allocator's last answer: (1, 0) without an allocator or
     before the first answer."""
@@ -307,14 +302,6 @@ def _govern(gk, k, j, lk, ak, ref):
             gk.log[j, 2] = st.descending
             return 0
         return impl
-
-
-@overload(governed)
-def _governed(gk, ref):
-    if _none(gk):
-        return lambda gk, ref: ref
-    if _is(gk, GovernorKernel):
-        return lambda gk, ref: gk.out
 
 
 class Governor:

@@ -116,11 +116,6 @@ _NO_NRT = {"_nrt": False}
 
 
 @njit(cache=True, _nrt=True)
-def _body_rates(eta, eta_dot, out):
-    frames.body_rates_into(eta, eta_dot, out)
-
-
-@njit(cache=True, _nrt=True)
 def _governor_stage(gk, k, j, lk, ak, mission):
     return govern(gk, k, j, lk, ak, mission)
 
@@ -171,7 +166,7 @@ def measure(k, pk, lk):
         row = lk.noise[k - s.block0]
         for i in range(12):
             seen[i] = sv[i] + row[i]
-        _body_rates(seen[6:9], seen[9:12], seen[12:15])
+        frames.body_rates_into(seen[6:9], seen[9:12], seen[12:15])
     else:
         for i in range(15):
             seen[i] = sv[i]
@@ -223,8 +218,9 @@ def control_step(k, pk, ck, ak, gk, dk, lk, log, plog):
     mission = lk.ref[k - s.block0]
     if governor_stage(gk, k, j, lk, ak, mission) != 0:
         return CALLBACK
-    # The row the controller tracks (`tiltquad.resilience.governor.governed`), chosen here:
-    # code without reference counting cannot take an array a compiled function returns.
+    # The row the controller tracks: the mission's, or the governed row (`GovernorKernel.out`),
+    # chosen here: code without reference counting cannot take an array a compiled function
+    # returns.
     if gk is None:
         ref = mission
     else:
